@@ -1,0 +1,35 @@
+# Two entry points that set everything up on a fresh machine with only Python:
+#   make run   -> creates .venv on first use, then runs the main job
+#   make test  -> creates .venv on first use, then runs the test suite
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# The CPU build of torch 2.13 is what the project is developed and tested with.
+TORCH_SPEC ?= torch==2.13.0
+PYTEST_ARGS ?= -m "not slow" -n 2
+
+.PHONY: run test lint bench clean-venv
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet "$(TORCH_SPEC)"
+	$(PY) -m pip install --quiet -e ".[dev]"
+	touch $@
+
+run: $(VENV)/.installed
+	$(PY) -m cramp.train
+
+test: $(VENV)/.installed
+	$(PY) -m ruff check src tests
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+lint: $(VENV)/.installed
+	$(PY) -m ruff check src tests
+	$(PY) -m ruff format --check src tests
+
+bench: $(VENV)/.installed
+	$(PY) -m cramp.bench env
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,39 @@
+"""cramp: crowd-aware decentralised multi-agent path finding (CRAMP) on TorchRL.
+
+The top-level names are imported lazily so that ``import cramp`` stays cheap (no torch import
+until something that needs it is touched).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "Instance": ("cramp.instances", "Instance"),
+    "MapFormatError": ("cramp.instances", "MapFormatError"),
+    "InstanceError": ("cramp.instances", "InstanceError"),
+    "solve": ("cramp.planning", "solve"),
+    "validate": ("cramp.experts.validation", "validate"),
+    "Solution": ("cramp.experts.solution", "Solution"),
+}
+
+__all__ = ["__version__", *_LAZY]
+
+if TYPE_CHECKING:  # pragma: no cover
+    from cramp.experts.solution import Solution
+    from cramp.experts.validation import validate
+    from cramp.instances import Instance, InstanceError, MapFormatError
+    from cramp.planning import solve
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module_name, attr = _LAZY[name]
+    except KeyError:
+        raise AttributeError(f"module 'cramp' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module_name), attr)
+    globals()[name] = value
+    return value
