@@ -1,0 +1,302 @@
+"""Collision systems of the grid world: who moves when agents' moves conflict (Paper III-A, III-B).
+
+One call resolves one joint step for a batch of ``B`` envs with ``A`` agents each. Env ``b``'s
+map is ``obstacles[b, :heights[b], :widths[b]]``; cells beyond it are padding and behave exactly
+as off the map. Both systems reproduce POGEMA 1.4 (``on_target='nothing'``) step for step; the
+parity check lives in ``tests/pogema_parity/``.
+
+``PRIORITY`` (PRIMAL, PICO; POGEMA ``'priority'``)
+    Agents act one at a time in index order. Agent ``i`` moves iff its target cell is inside the
+    map, is not an obstacle, and is not occupied *at that moment* by any agent (one that already
+    moved this step or one that has not acted yet). So a follower moves into a leader's cell only
+    when the leader has the lower index, and rotations are blocked.
+
+``SOFT`` (POGEMA ``'soft'``, the setting of the POGEMA benchmark)
+    Simultaneous: (1) a move into an obstacle or off the map becomes a stay; (2) two agents that
+    would swap cells both stay; (3) repeat until nothing changes: where several agents claim one
+    cell, an agent staying in that cell keeps it, otherwise the claimant with the lowest index
+    keeps it; every other claimant stays and so claims its own cell, which may push out an agent
+    moving into that cell (a cascade). Trains of followers and rotations of 3+ agents move.
+
+Outcomes and counting (PICO's counters; the paper's collision count is their sum)
+    ``OUTCOME_STAY`` for action 0, ``OUTCOME_MOVED`` for a move that happened, otherwise the
+    reason the move failed, checked in the order bounds, obstacle, agent. Under ``SOFT`` an agent
+    reverted by a swap, by losing a claim, or by a cascade (its target cell ended up kept by an
+    agent that was itself reverted, directly or through any chain of such reverts) counts exactly
+    one agent collision, its own; the agents that caused the cascade count theirs separately. An
+    agent whose move runs into an obstacle or off the map counts that kind only, never an agent
+    collision as well. Every non-stay action counts as a move, failed or not.
+
+Why the soft cascade is one pass: the lowest-index claimant of a cell can only lose that cell to
+an agent staying in it, and then every claimant of the cell loses; so non-lowest claimants always
+lose, and after that each revert can push out at most the one claimant left on the reverted
+agent's own cell. A stack of stayers therefore reaches the fixed point in O(A) per env.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = [
+    "ACTION_DELTAS",
+    "COLLISION_SYSTEMS",
+    "OUTCOME_COLLISION_AGENT",
+    "OUTCOME_COLLISION_BOUNDS",
+    "OUTCOME_COLLISION_OBSTACLE",
+    "OUTCOME_MOVED",
+    "OUTCOME_STAY",
+    "PRIORITY",
+    "SOFT",
+    "collision_system_code",
+    "resolve_moves",
+]
+
+#: ``[5, 2]`` int64 (d_row, d_col) per action: stay, up, down, left, right.
+ACTION_DELTAS = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
+ACTION_DELTAS.setflags(write=False)
+
+PRIORITY = 0
+SOFT = 1
+#: Names accepted by :func:`collision_system_code` (the ``collision_system=`` strings of make_env).
+COLLISION_SYSTEMS = {"priority": PRIORITY, "soft": SOFT}
+
+OUTCOME_STAY = 0
+OUTCOME_MOVED = 1
+OUTCOME_COLLISION_AGENT = 2
+OUTCOME_COLLISION_OBSTACLE = 3
+OUTCOME_COLLISION_BOUNDS = 4
+
+# Error kinds the kernel reports back instead of raising, so that Python can name env, agent and
+# cell in the message (numba exceptions cannot format them cheaply).
+_ERR_NONE = 0
+_ERR_ACTION = 1
+_ERR_OFF_MAP = 2
+_ERR_ON_OBSTACLE = 3
+_ERR_SHARED_CELL = 4
+
+_DELTA_ROW = ACTION_DELTAS[:, 0].copy()
+_DELTA_COL = ACTION_DELTAS[:, 1].copy()
+
+
+def collision_system_code(name: str | int) -> int:
+    """Map ``"priority"``/``"soft"`` (or an already valid code) to ``PRIORITY``/``SOFT``."""
+    if isinstance(name, (int, np.integer)) and not isinstance(name, bool):
+        if int(name) in (PRIORITY, SOFT):
+            return int(name)
+        raise ValueError(f"collision system code must be {PRIORITY} or {SOFT}, got {name}")
+    try:
+        return COLLISION_SYSTEMS[name]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"collision_system must be one of {sorted(COLLISION_SYSTEMS)}, got {name!r}"
+        ) from None
+
+
+@numba.njit(cache=True)
+def _target_outcome(row, col, action, obstacles_b, height, width, delta_row, delta_col):
+    """Target (row, col) of one action and the static reason it fails, or OUTCOME_MOVED."""
+    if action == 0:
+        return row, col, OUTCOME_STAY
+    target_row = row + delta_row[action]
+    target_col = col + delta_col[action]
+    if target_row < 0 or target_row >= height or target_col < 0 or target_col >= width:
+        return row, col, OUTCOME_COLLISION_BOUNDS
+    if obstacles_b[target_row, target_col]:
+        return row, col, OUTCOME_COLLISION_OBSTACLE
+    return target_row, target_col, OUTCOME_MOVED
+
+
+@numba.njit(cache=True)
+def _resolve_kernel(
+    positions, actions, obstacles, heights, widths, system, delta_row, delta_col,
+    new_positions, outcome, error,
+):
+    num_envs, num_agents = actions.shape
+    grid_width = obstacles.shape[2]
+    # Flat-cell scratch maps shared by all envs: every env clears the cells it touched before the
+    # next one starts, so each map is allocated and filled once per call, not once per env.
+    occupant = np.full(obstacles.shape[1] * grid_width, -1, np.int64)
+    claimant = np.full(obstacles.shape[1] * grid_width, -1, np.int64)
+    source = np.empty(num_agents, np.int64)
+    target = np.empty(num_agents, np.int64)
+    moving = np.zeros(num_agents, np.bool_)
+    stack = np.empty(num_agents, np.int64)
+
+    for b in range(num_envs):
+        height = heights[b]
+        width = widths[b]
+        obstacles_b = obstacles[b]
+        for i in range(num_agents):
+            row = positions[b, i, 0]
+            col = positions[b, i, 1]
+            action = actions[b, i]
+            if action < 0 or action > 4:
+                error[0], error[1], error[2] = _ERR_ACTION, b, i
+                return
+            if row < 0 or row >= height or col < 0 or col >= width:
+                error[0], error[1], error[2] = _ERR_OFF_MAP, b, i
+                return
+            if obstacles_b[row, col]:
+                error[0], error[1], error[2] = _ERR_ON_OBSTACLE, b, i
+                return
+            cell = row * grid_width + col
+            if occupant[cell] >= 0:
+                error[0], error[1], error[2], error[3] = _ERR_SHARED_CELL, b, i, occupant[cell]
+                return
+            occupant[cell] = i
+            source[i] = cell
+
+        if system == PRIORITY:
+            for i in range(num_agents):
+                row = positions[b, i, 0]
+                col = positions[b, i, 1]
+                target_row, target_col, result = _target_outcome(
+                    row, col, actions[b, i], obstacles_b, height, width, delta_row, delta_col
+                )
+                if result == OUTCOME_MOVED:
+                    cell = target_row * grid_width + target_col
+                    if occupant[cell] >= 0:
+                        result = OUTCOME_COLLISION_AGENT
+                        target_row, target_col = row, col
+                    else:
+                        occupant[source[i]] = -1
+                        occupant[cell] = i
+                        source[i] = cell
+                new_positions[b, i, 0] = target_row
+                new_positions[b, i, 1] = target_col
+                outcome[b, i] = result
+            for i in range(num_agents):
+                occupant[source[i]] = -1
+            continue
+
+        # SOFT, rule (1): static failures become stays.
+        for i in range(num_agents):
+            target_row, target_col, result = _target_outcome(
+                positions[b, i, 0], positions[b, i, 1], actions[b, i], obstacles_b,
+                height, width, delta_row, delta_col,
+            )
+            outcome[b, i] = result
+            moving[i] = result == OUTCOME_MOVED
+            target[i] = target_row * grid_width + target_col
+        # Rule (2): swaps. An agent's target has one occupant, so each pair is met once, from its
+        # lower index; the partner is still moving then because it belongs to no other pair.
+        for i in range(num_agents):
+            if moving[i]:
+                j = occupant[target[i]]
+                if j > i and moving[j] and target[j] == source[i]:
+                    moving[i] = False
+                    moving[j] = False
+                    outcome[b, i] = OUTCOME_COLLISION_AGENT
+                    outcome[b, j] = OUTCOME_COLLISION_AGENT
+        # Rule (3): increasing index order makes the first claimant of a cell its lowest.
+        for i in range(num_agents):
+            if moving[i] and claimant[target[i]] < 0:
+                claimant[target[i]] = i
+        stack_size = 0
+        for i in range(num_agents):
+            if moving[i] and claimant[target[i]] != i:
+                moving[i] = False
+                outcome[b, i] = OUTCOME_COLLISION_AGENT
+            if not moving[i]:
+                stack[stack_size] = i
+                stack_size += 1
+        # Every stayer keeps its own cell, pushing out the one claimant still moving into it.
+        while stack_size > 0:
+            stack_size -= 1
+            loser = claimant[source[stack[stack_size]]]
+            if loser >= 0 and moving[loser]:
+                moving[loser] = False
+                outcome[b, loser] = OUTCOME_COLLISION_AGENT
+                stack[stack_size] = loser
+                stack_size += 1
+        for i in range(num_agents):
+            if moving[i]:
+                new_positions[b, i, 0] = target[i] // grid_width
+                new_positions[b, i, 1] = target[i] % grid_width
+            else:
+                new_positions[b, i, 0] = positions[b, i, 0]
+                new_positions[b, i, 1] = positions[b, i, 1]
+            claimant[target[i]] = -1
+            occupant[source[i]] = -1
+
+
+def _raise_kernel_error(error: np.ndarray, positions: np.ndarray, actions: np.ndarray) -> None:
+    kind, b, i, other = (int(v) for v in error)
+    cell = tuple(int(v) for v in positions[b, i])
+    if kind == _ERR_ACTION:
+        raise ValueError(
+            f"actions[{b}, {i}] = {int(actions[b, i])}: env {b}, agent {i} has an action outside "
+            "0..4 (0 stay, 1 up, 2 down, 3 left, 4 right)"
+        )
+    if kind == _ERR_OFF_MAP:
+        raise ValueError(f"positions[{b}, {i}]: env {b}, agent {i} is off the map at cell {cell}")
+    if kind == _ERR_ON_OBSTACLE:
+        raise ValueError(f"positions[{b}, {i}]: env {b}, agent {i} is on an obstacle at {cell}")
+    if kind == _ERR_SHARED_CELL:
+        raise ValueError(f"positions[{b}]: env {b}, agents {other} and {i} share cell {cell}")
+
+
+def resolve_moves(
+    positions: np.ndarray,
+    actions: np.ndarray,
+    obstacles: np.ndarray,
+    heights: np.ndarray,
+    widths: np.ndarray,
+    system: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Resolve one joint step of ``B`` envs under a collision system (Paper III-A, III-B).
+
+    Args:
+        positions: int64 ``[B, A, 2]`` current (row, col) of every agent; distinct free cells
+            inside each env's map.
+        actions: int64 ``[B, A]`` in ``0..4`` (stay, up, down, left, right).
+        obstacles: bool ``[B, H, W]``, True = obstacle; env ``b`` uses ``[:heights[b],
+            :widths[b]]`` and everything beyond is off its map.
+        heights, widths: int64 ``[B]`` map size of each env, at most ``H`` and ``W``.
+        system: ``PRIORITY`` or ``SOFT``.
+
+    Returns:
+        ``(new_positions, outcome)``: int64 ``[B, A, 2]`` and int8 ``[B, A]`` of ``OUTCOME_*``.
+
+    Raises:
+        ValueError: a shape, an action, a position or the system is invalid; the message names
+            the env, the agent and the cell.
+    """
+    system = collision_system_code(system)
+    positions = np.ascontiguousarray(positions, dtype=np.int64)
+    actions = np.ascontiguousarray(actions, dtype=np.int64)
+    obstacles = np.ascontiguousarray(obstacles, dtype=np.bool_)
+    heights = np.ascontiguousarray(heights, dtype=np.int64)
+    widths = np.ascontiguousarray(widths, dtype=np.int64)
+    if actions.ndim != 2:
+        raise ValueError(f"actions must have shape [B, A], got {actions.shape}")
+    num_envs, num_agents = actions.shape
+    if positions.shape != (num_envs, num_agents, 2):
+        raise ValueError(
+            f"positions must have shape [B, A, 2] = {(num_envs, num_agents, 2)} to match "
+            f"actions {actions.shape}, got {positions.shape}"
+        )
+    if obstacles.ndim != 3 or obstacles.shape[0] != num_envs:
+        raise ValueError(f"obstacles must have shape [B={num_envs}, H, W], got {obstacles.shape}")
+    for name, sizes, limit in (("heights", heights, obstacles.shape[1]),
+                               ("widths", widths, obstacles.shape[2])):
+        if sizes.shape != (num_envs,):
+            raise ValueError(f"{name} must have shape [B] = ({num_envs},), got {sizes.shape}")
+        bad = np.flatnonzero((sizes < 1) | (sizes > limit))
+        if bad.size:
+            b = int(bad[0])
+            raise ValueError(
+                f"{name}[{b}] = {int(sizes[b])}: env {b}'s map size must lie in 1..{limit} "
+                f"(the obstacles array is {obstacles.shape[1]}x{obstacles.shape[2]})"
+            )
+    new_positions = np.empty_like(positions)
+    outcome = np.empty((num_envs, num_agents), dtype=np.int8)
+    error = np.zeros(4, dtype=np.int64)
+    _resolve_kernel(
+        positions, actions, obstacles, heights, widths, system, _DELTA_ROW, _DELTA_COL,
+        new_positions, outcome, error,
+    )
+    if error[0] != _ERR_NONE:
+        _raise_kernel_error(error, positions, actions)
+    return new_positions, outcome
