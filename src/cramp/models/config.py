@@ -1,0 +1,113 @@
+"""Widths and switches of the CRAMP policy network (paper III-B, III-F, Fig. 3).
+
+Pure dataclass: no torch, no hydra, so the training config schema can reuse it as is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+__all__ = ["ModelConfig", "MODEL_PRESETS", "model_preset"]
+
+_POSITIVE_INTS = ("goal_embedding", "feature_dim", "lstm_hidden", "lstm_layers", "gnn_hops")
+
+
+@dataclass
+class ModelConfig:
+    """Sizes of the CNN -> LSTM -> GNN -> heads stack.
+
+    Attributes:
+        conv_channels: output channels of the two [Conv-Conv-Conv-ReLU-MaxPool] blocks.
+        goal_embedding: width of the small FC that encodes the goal vector before the merge.
+        feature_dim: the merged per-agent feature vector (512 in the paper); it feeds the LSTM
+            and is the GNN node feature.
+        lstm_hidden: LSTM hidden size (512 in the paper).
+        lstm_layers: stacked LSTM layers.
+        use_gnn: False gives the "w/o GNN" ablation (paper Table II).
+        gnn_dims: output widths of the graph-filter layers; the last one is the paper's 128.
+        gnn_hops: K of each TAGConv filter H_l(A) = sum_k h_k A^k (hops of local exchange).
+        head_hidden: widths of the fully connected layers after [LSTM, mean GNN] concatenation.
+        valid_actions_only: sample only valid actions during training (PRIMAL does).
+        greedy_valid_only: mask invalid actions in the greedy evaluation policy (PRIMAL's tester
+            does not: its argmax may pick an invalid move, which then just fails).
+    """
+
+    conv_channels: tuple[int, int] = (16, 32)
+    goal_embedding: int = 12
+    feature_dim: int = 128
+    lstm_hidden: int = 128
+    lstm_layers: int = 1
+    use_gnn: bool = True
+    gnn_dims: tuple[int, ...] = (64,)
+    gnn_hops: int = 2
+    head_hidden: tuple[int, ...] = (128,)
+    valid_actions_only: bool = True
+    greedy_valid_only: bool = True
+
+    def __post_init__(self) -> None:
+        # Hydra/OmegaConf hand lists over; keep tuples so configs compare and hash alike.
+        self.conv_channels = tuple(self.conv_channels)
+        self.gnn_dims = tuple(self.gnn_dims)
+        self.head_hidden = tuple(self.head_hidden)
+
+    def validate(self) -> ModelConfig:
+        """Raise ``ValueError`` listing every invalid field at once; return ``self`` if valid."""
+        errors: list[str] = []
+        for name in _POSITIVE_INTS:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                errors.append(f"model.{name} must be a positive int, got {value!r}")
+        if len(self.conv_channels) != 2:
+            errors.append(
+                f"model.conv_channels must hold 2 widths (one per CNN block), "
+                f"got {list(self.conv_channels)}"
+            )
+        for name in ("conv_channels", "gnn_dims", "head_hidden"):
+            for i, width in enumerate(getattr(self, name)):
+                if not isinstance(width, int) or isinstance(width, bool) or width < 1:
+                    errors.append(f"model.{name}[{i}] must be a positive int, got {width!r}")
+        if self.use_gnn and not self.gnn_dims:
+            errors.append("model.gnn_dims must not be empty when model.use_gnn is true")
+        for name in ("use_gnn", "valid_actions_only", "greedy_valid_only"):
+            if not isinstance(getattr(self, name), bool):
+                errors.append(f"model.{name} must be a bool, got {getattr(self, name)!r}")
+        if errors:
+            raise ValueError("invalid model config:\n  " + "\n  ".join(errors))
+        return self
+
+    @property
+    def gnn_out_dim(self) -> int:
+        """Width the GNN adds to the head input (0 without the GNN)."""
+        return self.gnn_dims[-1] if self.use_gnn else 0
+
+
+# Paper sizes: CNN to 512, LSTM 512, GNN to 128 (III-B, III-F). The conv widths follow PRIMAL,
+# whose network CRAMP's Fig. 3 reproduces (RNN_SIZE/4 and RNN_SIZE/2 channels).
+_CRAMP = ModelConfig(
+    conv_channels=(128, 256),
+    goal_embedding=12,
+    feature_dim=512,
+    lstm_hidden=512,
+    gnn_dims=(128, 128),
+    gnn_hops=2,
+    head_hidden=(512,),
+)
+
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    # CPU-sized default (see docs/model.md for its speed on this 2-core box).
+    "default": ModelConfig(),
+    "cramp": _CRAMP,
+    "cramp_no_gnn": dataclasses.replace(_CRAMP, use_gnn=False),
+    "no_gnn": ModelConfig(use_gnn=False),
+}
+
+
+def model_preset(name: str) -> ModelConfig:
+    """A fresh copy of a named preset: ``default``, ``cramp``, ``cramp_no_gnn``, ``no_gnn``."""
+    try:
+        return dataclasses.replace(MODEL_PRESETS[name])
+    except KeyError:
+        raise ValueError(
+            f"unknown model preset {name!r}; choose one of {sorted(MODEL_PRESETS)}"
+        ) from None

@@ -1,0 +1,98 @@
+"""Coefficients of the CRAMP multi-loss objective and its value estimator (paper III-B, III-C).
+
+Pure dataclass: no torch, no hydra.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+__all__ = ["LossConfig", "LOSS_PRESETS", "loss_preset", "VALUE_ESTIMATORS"]
+
+VALUE_ESTIMATORS = ("gae", "td_lambda", "nstep")
+
+
+@dataclass
+class LossConfig:
+    """Weights of ``L_total = L_pi + L_value + L_block + L_valid`` (paper eq. 6) plus imitation.
+
+    The paper writes every weight as 1 and the entropy weight only as a "small" epsilon; the
+    epsilon default (0.01) and gamma (0.95) are PRIMAL's, whose loss CRAMP extends.
+
+    Attributes:
+        policy_coeff: weight of ``-log pi(a_t|o_t) A_t`` (paper eq. 3).
+        entropy_coeff: epsilon, weight of the entropy bonus inside ``L_pi``.
+        critic_coeff: weight of ``(V(o_t) - R_t)^2`` (paper eq. 2).
+        valid_coeff: weight of the action-validity BCE against ``("agents","action_mask")``.
+        blocking_coeff: weight of the blocking BCE against ``("agents","blocking")`` (eq. 5).
+        imitation_coeff: weight of the cross-entropy to the expert's action on demonstration
+            rows (paper III-C).
+        value_estimator: ``"nstep"`` (eq. 4: returns bootstrapped at the end of the collected
+            segment, TorchRL's TD(1)), ``"gae"`` or ``"td_lambda"``.
+        gamma: discount; lmbda: the lambda of ``gae`` / ``td_lambda``.
+        normalize_advantage: standardise advantages over the RL rows of each minibatch.
+    """
+
+    policy_coeff: float = 1.0
+    entropy_coeff: float = 0.01
+    critic_coeff: float = 1.0
+    valid_coeff: float = 1.0
+    blocking_coeff: float = 1.0
+    imitation_coeff: float = 1.0
+    value_estimator: str = "nstep"
+    gamma: float = 0.95
+    lmbda: float = 0.95
+    normalize_advantage: bool = False
+
+    def validate(self) -> LossConfig:
+        """Raise ``ValueError`` listing every invalid field at once; return ``self`` if valid."""
+        errors: list[str] = []
+        for name in (
+            "policy_coeff",
+            "entropy_coeff",
+            "critic_coeff",
+            "valid_coeff",
+            "blocking_coeff",
+            "imitation_coeff",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+                errors.append(f"loss.{name} must be a number >= 0, got {value!r}")
+        if self.value_estimator not in VALUE_ESTIMATORS:
+            errors.append(
+                f"loss.value_estimator must be one of {list(VALUE_ESTIMATORS)}, "
+                f"got {self.value_estimator!r}"
+            )
+        for name in ("gamma", "lmbda"):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not 0 <= value <= 1
+            ):
+                errors.append(f"loss.{name} must be in [0, 1], got {value!r}")
+        if not isinstance(self.normalize_advantage, bool):
+            errors.append(
+                f"loss.normalize_advantage must be a bool, got {self.normalize_advantage!r}"
+            )
+        if errors:
+            raise ValueError("invalid loss config:\n  " + "\n  ".join(errors))
+        return self
+
+
+LOSS_PRESETS: dict[str, LossConfig] = {
+    "cramp": LossConfig(),
+    # PRIMAL's ACNet.py: 0.5 value + policy + 0.5 valid - 0.01 entropy + 0.5 blocking.
+    "primal": LossConfig(critic_coeff=0.5, valid_coeff=0.5, entropy_coeff=0.01, blocking_coeff=0.5),
+}
+
+
+def loss_preset(name: str) -> LossConfig:
+    """Return a fresh copy of a named preset (``cramp``, ``primal``)."""
+    try:
+        return dataclasses.replace(LOSS_PRESETS[name])
+    except KeyError:
+        raise ValueError(
+            f"unknown loss preset {name!r}; choose one of {sorted(LOSS_PRESETS)}"
+        ) from None
