@@ -20,6 +20,18 @@ _LAZY = {
     "Solution": ("cramp.experts.solution", "Solution"),
 }
 
+_SUBPACKAGES = {
+    "curriculum",
+    "distances",
+    "envs",
+    "evaluation",
+    "experts",
+    "instances",
+    "models",
+    "objectives",
+    "training",
+}
+
 __all__ = ["__version__", *_LAZY]
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -30,10 +42,13 @@ if TYPE_CHECKING:  # pragma: no cover
 
 
 def __getattr__(name: str) -> Any:
-    try:
+    if name in _LAZY:
         module_name, attr = _LAZY[name]
-    except KeyError:
-        raise AttributeError(f"module 'cramp' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module_name), attr)
+        value = getattr(importlib.import_module(module_name), attr)
+    elif name in _SUBPACKAGES:
+        # `import cramp; cramp.instances.load_pico_set(...)` works without importing it first.
+        value = importlib.import_module(f"cramp.{name}")
+    else:
+        raise AttributeError(f"module 'cramp' has no attribute {name!r}")
     globals()[name] = value
     return value

@@ -56,7 +56,10 @@ DEFAULT_RESTART_ITERATIONS = 512
 _NO_BUDGET = 2**62
 
 # How many search iterations run between two looks at the clock (each look leaves nopython mode).
-_CLOCK_EVERY = 128
+_CLOCK_WORK = 1024
+"""Agent-moves of search work between two clock reads (one iteration costs O(agents)), so the
+deadline is checked every ``max(1, _CLOCK_WORK // agents)`` iterations: often enough for
+thousands of agents, rarely enough to cost nothing for a few."""
 
 _STEP_ROW = np.array([-1, 1, 0, 0], dtype=np.int64)
 _STEP_COL = np.array([0, 0, -1, 1], dtype=np.int64)
@@ -237,9 +240,10 @@ def _search(
         outcome = _FOUND
 
     iterations = 0
+    clock_every = max(1, _CLOCK_WORK // max(1, num_agents))
     while goal_node == EMPTY and open_size > 0:
         iterations += 1
-        if iterations % _CLOCK_EVERY == 0 and _now() > deadline:
+        if iterations % clock_every == 0 and _now() > deadline:
             outcome = _TIMEOUT
             break
         if iterations > max_iterations:
@@ -571,6 +575,10 @@ def plan(
         stats["configurations"] += int(counters[_CONFIGURATIONS])
         stats["low_level_nodes"] += int(counters[_LOW_LEVEL_NODES])
         if outcome != _OUT_OF_BUDGET:
+            break
+        if time.perf_counter() > deadline:
+            # A restart would begin a fresh search past the caller's limit.
+            outcome = _TIMEOUT
             break
         run += 1
         budget = min(2 * budget, _NO_BUDGET)
