@@ -32,7 +32,15 @@ _SUBPACKAGES = {
     "training",
 }
 
-__all__ = ["__version__", *_LAZY]
+__all__ = [
+    "Instance",
+    "InstanceError",
+    "MapFormatError",
+    "Solution",
+    "__version__",
+    "solve",
+    "validate",
+]
 
 if TYPE_CHECKING:  # pragma: no cover
     from cramp.experts.solution import Solution
