@@ -1,0 +1,232 @@
+"""Run a suite with one or more planners and write every output (issue 5, "Outputs").
+
+Files under the output folder:
+
+* ``episodes.jsonl`` / ``episodes.csv``: one record per (planner, instance) (`EpisodeRecord`).
+* ``summary.csv``: one row per (set, planner): `aggregate` over successes and over all, plus
+  the set's wall time.
+* ``table.md``: the paper's layout where there is one (Table I for ``table1``, Table II for
+  ``ablation``, the published POGEMA methods for ``pogema_random``) and the per-set table.
+* ``pogema_comparison.csv`` (``pogema_random`` only): each measured instance beside the
+  published LaCAM, SCRIMP, DCC and MAMBA results on the same map and agent count.
+* ``plot_success_rate.png``, ``plot_makespan.png``: against agents, per density and planner.
+* ``renders/``: GIF + SVG of the first ``render`` instances of each set, per planner, and side
+  by side for the first two planners.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from cramp.evaluation import plots, tables
+from cramp.evaluation.config import PLANNERS, EvaluationConfig
+from cramp.evaluation.metrics import EpisodeRecord, aggregate
+from cramp.evaluation.planners import CENTRALISED_PLANNERS, planner_pool, run_planner_on_set
+from cramp.evaluation.policies import (
+    BASELINE_POLICIES,
+    PolicyProvider,
+    baseline_provider,
+    run_policy_on_set,
+)
+from cramp.evaluation.protocol import InstanceSet, build_suite
+from cramp.evaluation.rendering import Episode, render_gif, render_svg
+
+__all__ = ["PLANNERS", "EvaluationConfig", "EvaluationResult", "evaluate", "write_outputs"]
+
+
+
+@dataclass
+class EvaluationResult:
+    """Records of every planner on every set, and the wall time of each (set, planner)."""
+
+    config: EvaluationConfig
+    sets: list[InstanceSet]
+    records: list[EpisodeRecord]
+    wall_s: dict[tuple[str, str], float]
+
+
+def _provider(name: str, config: EvaluationConfig) -> PolicyProvider | None:
+    if name == "policy":
+        from cramp.evaluation.checkpoint_policy import load_checkpoint_provider
+
+        return load_checkpoint_provider(config.checkpoint, device=config.device)
+    if name in BASELINE_POLICIES:
+        return baseline_provider(name, seed=config.seed)
+    return None
+
+
+def evaluate(config: EvaluationConfig) -> EvaluationResult:
+    """Build the suite and run every planner on every set (policies batched over the set,
+    centralised planners in ``workers`` processes)."""
+    problems = config.problems()
+    if problems:
+        raise ValueError("invalid evaluation config:\n  - " + "\n  - ".join(problems))
+    sets = build_suite(
+        config.suite,
+        limit=config.limit,
+        max_steps=config.max_steps,
+        collision_system=config.collision_system,
+        options=config.suite_options,
+    )
+    providers = {name: _provider(name, config) for name in config.planners}
+    records: list[EpisodeRecord] = []
+    wall: dict[tuple[str, str], float] = {}
+    uses_pool = any(name in CENTRALISED_PLANNERS for name in config.planners)
+    pool = planner_pool(config.workers) if uses_pool else None
+    try:
+        _run_sets(config, sets, providers, pool, records, wall)
+    finally:
+        if pool is not None:
+            pool.terminate()
+    return EvaluationResult(config, sets, records, wall)
+
+
+def _run_sets(
+    config: EvaluationConfig,
+    sets: list[InstanceSet],
+    providers: dict[str, PolicyProvider | None],
+    pool: Any,
+    records: list[EpisodeRecord],
+    wall: dict[tuple[str, str], float],
+) -> None:
+    for instance_set in sets:
+        for name in config.planners:
+            provider = providers[name]
+            total = instance_set.max_steps if provider is not None else len(instance_set.instances)
+            unit = "step" if provider is not None else "inst"
+            with tqdm(total=total, desc=f"{name} {instance_set.name}", unit=unit,
+                      disable=not config.progress, leave=False) as bar:
+                began = time.perf_counter()
+                if provider is not None:
+                    found = run_policy_on_set(provider, instance_set, device=config.device,
+                                              progress=bar.update)
+                else:
+                    found = run_planner_on_set(name, instance_set, time_limit=config.time_limit,
+                                               pool=pool, progress=bar.update)
+                wall[(instance_set.name, name)] = time.perf_counter() - began
+            records.extend(found)
+            if config.progress:
+                summary = aggregate(found)
+                tqdm.write(
+                    f"{name:>9} {instance_set.name}: SR {summary['success_rate']:.0f}% "
+                    f"MS {summary['makespan_success']:.1f} "
+                    f"({wall[(instance_set.name, name)]:.1f} s)"
+                )
+
+
+def _summary_rows(result: EvaluationResult) -> list[dict[str, Any]]:
+    rows = []
+    for instance_set in result.sets:
+        for planner in result.config.planners:
+            found = [r for r in result.records
+                     if r.set_name == instance_set.name and r.planner == planner]
+            rows.append({
+                "suite": instance_set.suite,
+                "set_name": instance_set.name,
+                "planner": planner,
+                "num_agents": instance_set.num_agents,
+                "size": instance_set.size,
+                "density": instance_set.density,
+                "max_steps": instance_set.max_steps,
+                "collision_system": instance_set.collision_system,
+                **aggregate(found),
+                "wall_s": result.wall_s[(instance_set.name, planner)],
+            })
+    return rows
+
+
+def _markdown(result: EvaluationResult, rows: list[dict[str, Any]], out: Path) -> str:
+    config = result.config
+    planners = list(config.planners)
+    parts = [f"# Evaluation: suite `{config.suite}`, planners {', '.join(planners)}", ""]
+    if config.limit is not None:
+        parts += [f"Quick look: the first {config.limit} instances of every set.", ""]
+    if config.suite == "table1":
+        measured = {(r["planner"], r["num_agents"], r["density"]): r for r in rows}
+        parts += ["## Paper Table I layout", "", tables.table1_markdown(measured, planners)]
+    elif config.suite == "ablation":
+        measured = {(r["planner"], r["num_agents"]): r for r in rows}
+        parts += ["## Paper Table II layout", "", tables.ablation_markdown(measured, planners)]
+    elif config.suite == "pogema_random":
+        goals = {(s.name, i): inst.goals for s in result.sets for i, inst in
+                 enumerate(s.instances)}
+        per_instance: dict[tuple[str, int], list[dict[str, Any]]] = {}
+        comparison = []
+        published = tables.load_pogema_published()
+        for record in result.records:
+            row = tables.pogema_row(record, goals[(record.set_name, record.instance)])
+            per_instance.setdefault((record.planner, record.num_agents), []).append(row)
+            line = {"map": record.instance_id, "agents": record.num_agents,
+                    "planner": record.planner, **{k: v for k, v in row.items() if k != "map"}}
+            for algorithm in tables.POGEMA_ALGORITHMS:
+                theirs = published.get((algorithm, record.instance_id, record.num_agents), {})
+                for key in ("CSR", "ISR", "SoC", "makespan"):
+                    line[f"{algorithm}_{key}"] = theirs.get(key)
+            comparison.append(line)
+        tables.write_csv(out / "pogema_comparison.csv", comparison)
+        parts += ["## POGEMA random maps, beside the published results", "",
+                  tables.pogema_markdown(per_instance, planners, published)]
+    parts += ["## Per set", "",
+              tables.sets_markdown((r["set_name"], r["planner"], r) for r in rows),
+              "SR: success rate; MS: makespan; (succ.): mean over successful episodes; "
+              "(all): mean over all episodes, failures at the cap.", ""]
+    return "\n".join(parts)
+
+
+def _render(result: EvaluationResult, out: Path, count: int) -> list[str]:
+    written = []
+    folder = out / "renders"
+    folder.mkdir(parents=True, exist_ok=True)
+    by_key = {(r.set_name, r.instance, r.planner): r for r in result.records}
+    for instance_set in result.sets:
+        for index in range(min(count, len(instance_set.instances))):
+            instance = instance_set.instances[index]
+            episodes = []
+            for planner in result.config.planners:
+                record = by_key[(instance_set.name, index, planner)]
+                outcome = f"{record.makespan} steps" if record.success else "failed"
+                episodes.append((planner, Episode(record.paths, f"{planner}: {outcome}")))
+            panels = [[e] for e in episodes]
+            if len(episodes) >= 2:
+                panels.append(episodes[:2])
+            for panel in panels:
+                stem = folder / f"{instance_set.name}_{index}_{'_vs_'.join(p for p, _ in panel)}"
+                eps = [e for _, e in panel]
+                render_gif(f"{stem}.gif", instance.grid, instance.goals, eps)
+                render_svg(f"{stem}.svg", instance.grid, instance.goals, eps)
+                written += [f"{stem}.gif", f"{stem}.svg"]
+    return written
+
+
+def write_outputs(result: EvaluationResult, out_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """Write the files listed in the module docstring under ``out_dir``; return their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [json.dumps(r.to_json_dict()) for r in result.records]
+    (out / "episodes.jsonl").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    tables.write_csv(out / "episodes.csv", [r.to_json_dict() for r in result.records])
+    rows = _summary_rows(result)
+    tables.write_csv(out / "summary.csv", rows)
+    (out / "table.md").write_text(_markdown(result, rows, out), encoding="utf-8")
+    points = {(r["planner"], r["size"], round(r["density"], 3), r["num_agents"]): r for r in rows}
+    paper_lines = None
+    if result.config.suite == "table1":
+        paper = tables.load_paper_table1()
+        paper_lines = {}
+        for density in tables.TABLE1_DENSITIES:
+            for metric, suffix in (("success_rate", ""), ("makespan", ":makespan")):
+                paper_lines[(f"CRAMP{suffix}", density)] = [
+                    (agents, paper.get(("CRAMP", agents, density, metric)))
+                    for agents in tables.TABLE1_AGENTS
+                ]
+    pngs = plots.plot_against_agents(points, out / "plot", paper_lines=paper_lines,
+                                     title=result.config.suite)
+    renders = _render(result, out, result.config.render) if result.config.render else []
+    return {"dir": str(out), "plots": pngs, "renders": renders}
