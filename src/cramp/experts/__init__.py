@@ -2,7 +2,7 @@
 
 Names are imported lazily so that importing one planner does not compile the others' numba
 kernels. ``demonstration`` (expert joint actions for imitation) lives in
-`cramp.experts.demonstration`.
+`cramp.experts.demonstrations`.
 """
 
 from __future__ import annotations
@@ -17,9 +17,20 @@ _LAZY = {
     "validate": ("cramp.experts.validation", "validate"),
     "ValidationReport": ("cramp.experts.validation", "ValidationReport"),
     "PlanValidationError": ("cramp.experts.validation", "PlanValidationError"),
-    "demonstration": ("cramp.experts.demonstration", "demonstration"),
+    "demonstration": ("cramp.experts.demonstrations", "demonstration"),
+    "Demonstration": ("cramp.experts.demonstrations", "Demonstration"),
+    "DemonstrationError": ("cramp.experts.demonstrations", "DemonstrationError"),
+    "plan_to_actions": ("cramp.experts.demonstrations", "plan_to_actions"),
 }
-_SUBMODULES = {"odrmstar", "lacam", "pibt", "bruteforce", "solution", "validation"}
+_SUBMODULES = {
+    "bruteforce",
+    "demonstrations",
+    "lacam",
+    "odrmstar",
+    "pibt",
+    "solution",
+    "validation",
+}
 
 __all__ = [*_LAZY, *sorted(_SUBMODULES)]
 
