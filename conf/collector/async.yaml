@@ -1,0 +1,7 @@
+# A3C flavour: TorchRL MultiAsyncCollector (each batch comes from whichever worker is ready).
+kind: async
+num_workers: 2
+envs_per_worker: 8
+steps_per_batch: 32
+timeout_s: 60.0
+reset_each_batch: false

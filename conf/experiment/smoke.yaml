@@ -1,0 +1,19 @@
+# @package _global_
+# Seconds-long CI run through every stage: collection, demonstrations, update, eval, checkpoints.
+defaults:
+  - override /model: tiny
+  - override /collector: single
+  - override /expert: lacam
+
+total_frames: 192
+collector:
+  envs_per_worker: 4
+  steps_per_batch: 16
+env:
+  max_steps: 32
+checkpoint:
+  every_iterations: 1
+eval:
+  every_iterations: 2
+  num_instances: 4
+  max_steps: 32

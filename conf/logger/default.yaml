@@ -1,0 +1,4 @@
+tensorboard: true
+csv: true
+console_every: 1
+exp_name: cramp

@@ -1,0 +1,8 @@
+name: adam
+lr: 0.001
+weight_decay: 0.0
+lr_schedule: constant
+lr_end_factor: 0.1
+max_grad_norm: 10.0
+num_minibatches: 1
+epochs: 1

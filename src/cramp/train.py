@@ -1,0 +1,73 @@
+"""``python -m cramp.train [group=option ...] [key=value ...]``: train a CRAMP policy.
+
+Hydra composes ``conf/config.yaml`` (packaged as ``cramp/conf`` in wheels); the run directory
+is ``hydra.run.dir`` and checkpoints go to ``<run dir>/checkpoints/`` (``latest.pt`` is the
+newest valid one). SIGINT/SIGTERM write a final checkpoint and exit 0. See docs/training.md.
+
+Exit status: 0 finished or stopped cleanly; 2 invalid config (every problem listed); 3 a
+collector worker died or hung.
+"""
+
+from __future__ import annotations
+
+import sys
+from importlib import resources
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+EXIT_CONFIG = 2
+EXIT_WORKER = 3
+
+
+def config_dir() -> str:
+    """The Hydra config tree: ``cramp/conf`` inside an installed wheel, else the repo's
+    ``conf/`` (editable installs)."""
+    packaged = resources.files("cramp") / "conf"
+    if packaged.is_dir():
+        return str(packaged)
+    repo = Path(__file__).resolve().parents[2] / "conf"
+    if repo.is_dir():
+        return str(repo)
+    raise FileNotFoundError(
+        f"cramp's config tree is missing: looked for {packaged} and {repo}"
+    )
+
+
+def _register() -> None:
+    from cramp.training.config import register_schema_defaults
+
+    register_schema_defaults()
+
+
+_register()
+
+
+@hydra.main(config_path=config_dir(), config_name="config", version_base="1.3")
+def main(raw: DictConfig) -> int:
+    from hydra.core.hydra_config import HydraConfig
+
+    from cramp.training.collectors import CollectorWorkerError
+    from cramp.training.config import ConfigError, build_config
+    from cramp.training.loop import run_training
+
+    try:
+        cfg = build_config(raw)
+    except ConfigError as err:
+        print(err, file=sys.stderr)
+        sys.exit(EXIT_CONFIG)
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        status = run_training(cfg, run_dir)
+    except ConfigError as err:
+        print(err, file=sys.stderr)
+        sys.exit(EXIT_CONFIG)
+    except CollectorWorkerError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(EXIT_WORKER)
+    sys.exit(status)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,530 @@
+"""Typed training configuration: dataclass schemas for every Hydra group (issue 4, "Pipeline").
+
+Hydra composes plain YAML from ``conf/``; :func:`build_config` then converts the composed tree
+into these dataclasses and checks every value. All problems (wrong types, unknown keys, out of
+range values, inconsistent combinations) are collected and raised together as one
+:class:`ConfigError`, before any collector worker starts. Validation is done here rather than by
+OmegaConf's structured configs because OmegaConf stops at the first bad value.
+
+The ``env`` and ``model`` groups reuse the env and model packages' own dataclasses
+(:class:`cramp.envs.config.EnvConfig`, :class:`cramp.models.config.ModelConfig`) so there is one
+definition of each field; ``loss`` reuses :class:`cramp.objectives.LossConfig`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from cramp.envs.config import EnvConfig
+from cramp.models.config import ModelConfig
+
+__all__ = [
+    "CheckpointConfig",
+    "CollectorConfig",
+    "ConfigError",
+    "EvalConfig",
+    "ExpertConfig",
+    "LoggerConfig",
+    "OptimConfig",
+    "TrainConfig",
+    "TrainEnvConfig",
+    "build_config",
+    "config_problems",
+    "loss_config_class",
+]
+
+COLLECTOR_KINDS = ("sync", "async", "single")
+OPTIMIZERS = ("adam", "nadam")
+LR_SCHEDULES = ("constant", "linear", "cosine")
+EXPERT_PLANNERS = ("odrmstar", "lacam")
+
+
+class ConfigError(ValueError):
+    """Every problem of a training config, one per line, each naming its dotted key."""
+
+    def __init__(self, problems: list[str]) -> None:
+        self.problems = list(problems)
+        listing = "\n  - ".join(self.problems)
+        count = len(self.problems)
+        super().__init__(f"invalid training config ({count} problem(s)):\n  - {listing}")
+
+
+@dataclass
+class TrainEnvConfig(EnvConfig):
+    """The env rules plus the random-instance distribution training samples from (Paper III-A).
+
+    ``size``: side of the square map; ``density``: obstacle density; ``num_agents``: agents per
+    env. Every episode draws a fresh random instance with these parameters.
+    """
+
+    size: int = 10
+    density: float = 0.1
+    num_agents: int = 4
+    # Training episodes are cut at 64 steps on the laptop default (a 10x10 episode needs ~15):
+    # failing RL episodes then turn over 4x faster than at the paper's 256, so more episodes
+    # (and demonstrations) fit in a batch. Evaluation keeps its own cap (eval.max_steps).
+    max_steps: int = 64
+
+    def problems(self) -> list[str]:
+        out = super().problems()
+        if not _is_int(self.size) or self.size < 2:
+            out.append(f"size must be an integer >= 2, got {self.size!r}")
+        if not _is_number(self.density) or not 0.0 <= self.density < 1.0:
+            out.append(f"density must be in [0, 1), got {self.density!r}")
+        if not _is_int(self.num_agents) or self.num_agents < 1:
+            out.append(f"num_agents must be an integer >= 1, got {self.num_agents!r}")
+        elif _is_int(self.size) and _is_number(self.density) and 0 <= self.density < 1:
+            free = int(round(self.size * self.size * (1.0 - self.density)))
+            if self.num_agents > free // 2:
+                out.append(
+                    f"num_agents ({self.num_agents}) does not fit a {self.size}x{self.size} map "
+                    f"at density {self.density} (about {free} free cells, each agent needs a "
+                    "start and a goal cell)"
+                )
+        return out
+
+    def rules(self) -> EnvConfig:
+        """The plain :class:`EnvConfig` part (what the simulator takes)."""
+        names = [f.name for f in dataclasses.fields(EnvConfig)]
+        return EnvConfig(**{name: getattr(self, name) for name in names})
+
+
+@dataclass
+class ExpertConfig:
+    """Demonstration learning (Paper III-C): with probability ``p_demo`` an episode replays the
+    expert's joint plan (``planner`` via ``cramp.solve``) and is trained by imitation.
+
+    ``time_limit`` (seconds) and ``inflation`` go to the planner; an expert failure or time-out
+    turns the episode into an ordinary RL episode and is counted, never retried.
+    """
+
+    planner: str = "odrmstar"
+    p_demo: float = 0.5
+    time_limit: float = 5.0
+    inflation: float = 2.0
+
+    def problems(self) -> list[str]:
+        out = []
+        if self.planner not in EXPERT_PLANNERS:
+            out.append(f"planner must be one of {EXPERT_PLANNERS}, got {self.planner!r}")
+        if not _is_number(self.p_demo) or not 0.0 <= self.p_demo <= 1.0:
+            out.append(f"p_demo must be a probability in [0, 1], got {self.p_demo!r}")
+        if not _is_number(self.time_limit) or self.time_limit <= 0:
+            out.append(f"time_limit must be > 0 seconds, got {self.time_limit!r}")
+        if not _is_number(self.inflation) or self.inflation < 1.0:
+            out.append(f"inflation must be >= 1, got {self.inflation!r}")
+        return out
+
+
+@dataclass
+class CollectorConfig:
+    """How experience is collected (issue 4, "Collectors").
+
+    ``kind``: ``sync`` (TorchRL ``MultiSyncCollector``, A2C), ``async`` (``MultiAsyncCollector``,
+    the A3C flavour) or ``single`` (one in-process ``Collector``, for debugging and exact resume).
+    Each batch holds ``num_workers * envs_per_worker * steps_per_batch`` env-steps (paper: T=256).
+    ``timeout_s``: a worker that sends nothing for this long (or dies) ends the run with an error.
+    ``reset_each_batch``: every batch starts fresh episodes (with the ``single`` collector the
+    envs are also reseeded per batch from ``(seed, iteration)``): batches then coincide with
+    episode starts, which makes an interrupted-and-resumed run bit-identical to an
+    uninterrupted one (docs/training.md, "Resume").
+    """
+
+    kind: str = "sync"
+    num_workers: int = 2
+    envs_per_worker: int = 8
+    steps_per_batch: int = 32
+    timeout_s: float = 60.0
+    reset_each_batch: bool = False
+
+    @property
+    def frames_per_batch(self) -> int:
+        workers = 1 if self.kind == "single" else self.num_workers
+        return workers * self.envs_per_worker * self.steps_per_batch
+
+    def problems(self) -> list[str]:
+        out = []
+        if self.kind not in COLLECTOR_KINDS:
+            out.append(f"kind must be one of {COLLECTOR_KINDS}, got {self.kind!r}")
+        for name in ("num_workers", "envs_per_worker", "steps_per_batch"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                out.append(f"{name} must be an integer >= 1, got {value!r}")
+        if not _is_number(self.timeout_s) or self.timeout_s <= 0:
+            out.append(f"timeout_s must be > 0, got {self.timeout_s!r}")
+        return out
+
+
+@dataclass
+class OptimConfig:
+    """Optimizer, learning-rate schedule and update shape (Paper III-B).
+
+    ``num_minibatches`` splits each batch into that many groups of whole sequences (time is
+    never shuffled: the LSTM needs it); ``epochs`` passes over the batch per iteration.
+    ``lr_schedule`` decays from ``lr`` to ``lr * lr_end_factor`` over ``train.total_frames``.
+    """
+
+    name: str = "adam"
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    lr_schedule: str = "constant"
+    lr_end_factor: float = 0.1
+    max_grad_norm: float = 10.0
+    num_minibatches: int = 1
+    epochs: int = 1
+
+    def problems(self) -> list[str]:
+        out = []
+        if self.name not in OPTIMIZERS:
+            out.append(f"name must be one of {OPTIMIZERS}, got {self.name!r}")
+        if not _is_number(self.lr) or self.lr <= 0:
+            out.append(f"lr must be > 0, got {self.lr!r}")
+        if not _is_number(self.weight_decay) or self.weight_decay < 0:
+            out.append(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            out.append(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if not _is_number(self.lr_end_factor) or not 0 <= self.lr_end_factor <= 1:
+            out.append(f"lr_end_factor must be in [0, 1], got {self.lr_end_factor!r}")
+        if not _is_number(self.max_grad_norm) or self.max_grad_norm <= 0:
+            out.append(f"max_grad_norm must be > 0, got {self.max_grad_norm!r}")
+        for name in ("num_minibatches", "epochs"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                out.append(f"{name} must be an integer >= 1, got {value!r}")
+        return out
+
+
+@dataclass
+class LoggerConfig:
+    """Where metrics go: tensorboard events and ``metrics.csv`` in the run dir, and a console line
+    every ``console_every`` iterations (0 = silent)."""
+
+    tensorboard: bool = True
+    csv: bool = True
+    console_every: int = 1
+    exp_name: str = "cramp"
+
+    def problems(self) -> list[str]:
+        out = []
+        if not _is_int(self.console_every) or self.console_every < 0:
+            out.append(f"console_every must be an integer >= 0, got {self.console_every!r}")
+        if not self.exp_name:
+            out.append("exp_name must not be empty")
+        return out
+
+
+@dataclass
+class CheckpointConfig:
+    """Checkpoints under ``<run dir>/<dir>/`` every ``every_iterations`` iterations or
+    ``every_seconds`` of wall time, whichever comes first, keeping the last ``keep_last``."""
+
+    dir: str = "checkpoints"
+    every_iterations: int = 50
+    every_seconds: float = 120.0
+    keep_last: int = 3
+
+    def problems(self) -> list[str]:
+        out = []
+        if not self.dir:
+            out.append("dir must not be empty")
+        if not _is_int(self.every_iterations) or self.every_iterations < 1:
+            out.append(f"every_iterations must be an integer >= 1, got {self.every_iterations!r}")
+        if not _is_number(self.every_seconds) or self.every_seconds <= 0:
+            out.append(f"every_seconds must be > 0, got {self.every_seconds!r}")
+        if not _is_int(self.keep_last) or self.keep_last < 1:
+            out.append(f"keep_last must be an integer >= 1, got {self.keep_last!r}")
+        return out
+
+
+@dataclass
+class EvalConfig:
+    """Periodic greedy evaluation on ``num_instances`` fixed held-out random instances drawn
+    from ``seed`` (kept distinct from every training seed), each played once for at most
+    ``max_steps`` steps (256: the paper's cap on 20x20). ``size``/``density``/``num_agents``
+    null mean "as in ``env``". ``every_iterations`` 0 disables it."""
+
+    every_iterations: int = 25
+    num_instances: int = 32
+    max_steps: int = 256
+    seed: int = 1_000_003
+    size: int | None = None
+    density: float | None = None
+    num_agents: int | None = None
+
+    def problems(self) -> list[str]:
+        out = []
+        if not _is_int(self.every_iterations) or self.every_iterations < 0:
+            out.append(f"every_iterations must be an integer >= 0, got {self.every_iterations!r}")
+        if not _is_int(self.num_instances) or self.num_instances < 1:
+            out.append(f"num_instances must be an integer >= 1, got {self.num_instances!r}")
+        if not _is_int(self.max_steps) or self.max_steps < 1:
+            out.append(f"max_steps must be an integer >= 1, got {self.max_steps!r}")
+        if not _is_int(self.seed) or self.seed < 0:
+            out.append(f"seed must be an integer >= 0, got {self.seed!r}")
+        return out
+
+
+@dataclass
+class TrainConfig:
+    """The whole run. ``total_frames`` (env-steps; 0 = until interrupted) and ``max_minutes``
+    (0 = no limit) stop it; ``resume`` continues from ``<run dir>/checkpoints/latest.pt``."""
+
+    seed: int = 0
+    device: str = "cpu"
+    total_frames: int = 0
+    max_minutes: float = 0.0
+    resume: bool = False
+    deterministic: bool = False
+    env: TrainEnvConfig = field(default_factory=TrainEnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: Any = None
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self) -> None:
+        if self.loss is None:
+            self.loss = loss_config_class()()
+
+
+def register_schema_defaults() -> None:
+    """Store ``env/default``, ``model/default`` and ``loss/default`` in Hydra's ConfigStore as
+    plain mappings generated from the dataclass defaults, so there is one source for them and
+    ``model.lstm_hidden=256`` style overrides find their keys. Values are validated later, all
+    at once, by :func:`build_config` (a typed node would stop at the first bad value)."""
+    from hydra.core.config_store import ConfigStore
+
+    store = ConfigStore.instance()
+    for group, node in (
+        ("env", TrainEnvConfig()),
+        ("model", ModelConfig()),
+        ("loss", loss_config_class()()),
+    ):
+        store.store(group=group, name="default", node=to_plain_dict(node))
+
+
+def loss_config_class() -> type:
+    """The loss package's config dataclass (imported late: it pulls in torch)."""
+    from cramp.objectives import LossConfig
+
+    return LossConfig
+
+
+# --------------------------------------------------------------------------------------------
+# Conversion of a plain mapping into the dataclasses, collecting every problem.
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
+
+
+def _convert(value: Any, hint: Any, path: str, errors: list[str]) -> Any:
+    """``value`` converted to type ``hint``; problems are appended to ``errors``."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if hint is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) == 1:
+            return _convert(value, inner[0], path, errors)
+        return value
+    if dataclasses.is_dataclass(hint):
+        return _to_dataclass(value, hint, path, errors)
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            errors.append(f"{path}: expected a list, got {value!r}")
+            return value
+        if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
+            items = [_convert(v, args[0], f"{path}[{i}]", errors) for i, v in enumerate(value)]
+        elif origin is tuple and args:
+            if len(value) != len(args):
+                errors.append(f"{path}: expected {len(args)} items, got {len(value)}")
+                return tuple(value)
+            items = [_convert(v, a, f"{path}[{i}]", errors) for i, (v, a) in
+                     enumerate(zip(value, args, strict=True))]
+        else:
+            item_hint = args[0] if args else Any
+            items = [_convert(v, item_hint, f"{path}[{i}]", errors) for i, v in enumerate(value)]
+        return tuple(items) if origin is tuple else list(items)
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        errors.append(f"{path}: expected true/false, got {value!r}")
+        return value
+    if hint is int:
+        if _is_int(value):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        errors.append(f"{path}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if _is_number(value):
+            return float(value)
+        errors.append(f"{path}: expected a number, got {value!r}")
+        return value
+    if hint is str:
+        if isinstance(value, str):
+            return value
+        errors.append(f"{path}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def _to_dataclass(value: Any, cls: type, path: str, errors: list[str]) -> Any:
+    if isinstance(value, cls):
+        return value
+    if value is None:
+        value = {}
+    if not isinstance(value, Mapping):
+        errors.append(f"{path}: expected a mapping of {cls.__name__} fields, got {value!r}")
+        return cls()
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(value) - set(fields))
+    for name in unknown:
+        errors.append(
+            f"{_join(path, name)}: unknown key (known keys of {path or 'the config'}: "
+            f"{', '.join(sorted(fields))})"
+        )
+    kwargs = {}
+    for name in fields:
+        if name in value:
+            kwargs[name] = _convert(value[name], hints[name], _join(path, name), errors)
+    if cls is TrainConfig:
+        kwargs["loss"] = _to_dataclass(value.get("loss"), loss_config_class(), "loss", errors)
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as err:
+        errors.append(f"{path or 'config'}: {err}")
+        return cls()
+
+
+def _join(path: str, name: str) -> str:
+    return f"{path}.{name}" if path else name
+
+
+def _group_problems(obj: Any, prefix: str) -> list[str]:
+    """The object's own range checks (``problems()`` or ``validate()``), prefixed with its key."""
+    if hasattr(obj, "problems"):
+        return [p if p.startswith(prefix) else f"{prefix}.{p}" for p in obj.problems()]
+    if hasattr(obj, "validate"):
+        try:
+            obj.validate()
+        except ValueError as err:
+            lines = [ln.strip(" -") for ln in str(err).splitlines()[1:] if ln.strip()]
+            lines = lines or [str(err)]
+            return [ln if ln.startswith(prefix) else f"{prefix}.{ln}" for ln in lines]
+    return []
+
+
+def config_problems(cfg: TrainConfig) -> list[str]:
+    """Range and consistency problems of an already typed config (empty when valid)."""
+    out: list[str] = []
+    for name in ("env", "model", "loss", "expert", "collector", "optim", "logger", "checkpoint",
+                 "eval"):
+        out.extend(_group_problems(getattr(cfg, name), name))
+    if not _is_int(cfg.seed) or cfg.seed < 0:
+        out.append(f"seed must be an integer >= 0, got {cfg.seed!r}")
+    if not _is_int(cfg.total_frames) or cfg.total_frames < 0:
+        out.append(f"total_frames must be an integer >= 0 (0 = no limit), got {cfg.total_frames!r}")
+    if not _is_number(cfg.max_minutes) or cfg.max_minutes < 0:
+        out.append(f"max_minutes must be >= 0 (0 = no limit), got {cfg.max_minutes!r}")
+    if cfg.device != "cpu":
+        # The collectors share the CPU policy with the workers in place (notes, pitfall 12); a
+        # GPU learner would need explicit weight sync, which this pipeline does not do yet.
+        out.append(f"device must be 'cpu' (GPU training is not supported yet), got {cfg.device!r}")
+    col = cfg.collector
+    if _is_int(col.num_workers) and _is_int(col.envs_per_worker) and _is_int(col.steps_per_batch):
+        sequences = (1 if col.kind == "single" else col.num_workers) * col.envs_per_worker
+        if col.kind == "async":
+            sequences = col.envs_per_worker  # an async batch comes from one worker
+        mb = cfg.optim.num_minibatches
+        if _is_int(mb) and mb > sequences:
+            out.append(
+                f"optim.num_minibatches ({mb}) exceeds the {sequences} sequences in one batch "
+                "(minibatches are groups of whole sequences)"
+            )
+    if cfg.optim.lr_schedule != "constant" and cfg.total_frames == 0:
+        out.append(f"optim.lr_schedule={cfg.optim.lr_schedule!r} needs total_frames > 0")
+    ev = cfg.eval
+    if _is_int(ev.seed) and _is_int(cfg.seed) and ev.seed == cfg.seed:
+        out.append(f"eval.seed ({ev.seed}) must differ from seed: held-out instances")
+    for name in ("size", "num_agents"):
+        value = getattr(ev, name)
+        if value is not None and (not _is_int(value) or value < 1):
+            out.append(f"eval.{name} must be null or an integer >= 1, got {value!r}")
+    if ev.density is not None and (not _is_number(ev.density) or not 0 <= ev.density < 1):
+        out.append(f"eval.density must be null or in [0, 1), got {ev.density!r}")
+    return out
+
+
+def build_config(raw: Mapping[str, Any] | Any) -> TrainConfig:
+    """Typed, validated :class:`TrainConfig` from a composed Hydra config (or plain mapping).
+
+    Raises :class:`ConfigError` listing every problem at once.
+    """
+    if type(raw).__module__.startswith("omegaconf"):
+        from omegaconf import OmegaConf
+
+        raw = OmegaConf.to_container(raw, resolve=True)
+    raw = {k: v for k, v in dict(raw).items() if k not in ("hydra", "experiment")}
+    errors: list[str] = []
+    cfg = _to_dataclass(raw, TrainConfig, "", errors)
+    if not errors:
+        errors.extend(config_problems(cfg))
+    else:
+        # Range checks still run on whatever converted cleanly, so one pass reports everything.
+        errors.extend(p for p in _safe_problems(cfg) if p not in errors)
+    if errors:
+        raise ConfigError(errors)
+    return cfg
+
+
+def _safe_problems(cfg: TrainConfig) -> list[str]:
+    try:
+        return config_problems(cfg)
+    except (TypeError, AttributeError, ValueError):
+        return []
+
+
+def to_plain_dict(cfg: Any) -> Any:
+    """Dataclasses to nested dicts/lists of plain values (for YAML, hparams and checkpoints)."""
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        return {f.name: to_plain_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, (list, tuple)):
+        return [to_plain_dict(v) for v in cfg]
+    if isinstance(cfg, Mapping):
+        return {k: to_plain_dict(v) for k, v in cfg.items()}
+    return cfg
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}``; lists become strings (tensorboard hparams)."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten(value, f"{name}."))
+        elif isinstance(value, (list, tuple)):
+            out[name] = str(list(value))
+        elif value is None:
+            out[name] = "null"
+        else:
+            out[name] = value
+    return out

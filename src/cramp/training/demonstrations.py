@@ -1,0 +1,240 @@
+"""Demonstration episodes for imitation learning (Paper III-C, as PRIMAL).
+
+With probability ``p_demo`` an episode is a demonstration: at its reset the expert
+(``cramp.solve(instance, planner=...)``) plans the whole episode, the plan is turned into joint
+actions (:func:`plan_to_actions`), and the env emits them step by step as
+``("agents","expert_action")`` with a root ``demonstration`` flag. The collection policy
+replays them (:class:`ExpertOverride`), so the batch holds the actions that were executed, and
+the loss trains those rows with the imitation term instead of the RL terms.
+
+An expert failure or time-out (``time_limit``) just makes the episode an RL one; it is counted
+in ``expert_failures``, never retried, so a hard instance cannot stall a collector worker
+longer than one ``time_limit``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from cramp.envs.rules import ACTION_DELTAS
+
+GROUP = "agents"
+EXPERT_ACTION = (GROUP, "expert_action")
+DEMONSTRATION = "demonstration"
+EXPERT_FAILURES = "expert_failures"
+
+# (drow, dcol) -> action index, the inverse of ACTION_DELTAS.
+_DELTA_TO_ACTION = {(int(dr), int(dc)): a for a, (dr, dc) in enumerate(np.asarray(ACTION_DELTAS))}
+
+
+class DemonstrationError(ValueError):
+    """A plan that cannot be replayed in the env (bad step or an unresolvable rotation)."""
+
+
+def plan_to_actions(paths: np.ndarray) -> np.ndarray:
+    """Joint actions ``int64[S, A]`` whose replay visits the plan's configurations in order.
+
+    ``paths`` is ``int[T+1, A, 2]`` from a planner whose rules allow followers (an agent moving
+    into a cell its leader leaves in the same step). Under ``priority`` collisions a follower
+    with a smaller index than its leader would bump into it, and PRIMAL's validity mask forbids
+    moving into a currently occupied cell at all. So each plan step is split into env steps: an
+    agent moves only once its target cell is free at the start of the env step; others wait
+    (PRIMAL's ``parse_path`` delays such moves too). Every issued move then succeeds under both
+    ``priority`` and ``soft`` rules, and the env reaches exactly ``paths[t]`` after the env
+    steps of plan step ``t``. A plan step where every remaining mover waits on another (a
+    rotation) cannot be replayed one cell at a time and raises :class:`DemonstrationError`.
+    """
+    paths = np.asarray(paths, dtype=np.int64)
+    if paths.ndim != 3 or paths.shape[2] != 2 or paths.shape[0] < 1:
+        raise DemonstrationError(f"paths must have shape [T+1, A, 2], got {paths.shape}")
+    actions: list[np.ndarray] = []
+    current = paths[0].copy()
+    num_agents = paths.shape[1]
+    for t in range(1, paths.shape[0]):
+        target = paths[t]
+        delta = target - current
+        pending = np.flatnonzero(np.any(delta != 0, axis=1))
+        for i in pending:
+            if (int(delta[i, 0]), int(delta[i, 1])) not in _DELTA_TO_ACTION:
+                raise DemonstrationError(
+                    f"plan step {t}: agent {i} jumps from {tuple(current[i])} to {tuple(target[i])}"
+                )
+        while pending.size:
+            occupied = {(int(r), int(c)) for r, c in current}
+            step = np.zeros(num_agents, dtype=np.int64)
+            movers = [i for i in pending if (int(target[i, 0]), int(target[i, 1])) not in occupied]
+            if not movers:
+                raise DemonstrationError(
+                    f"plan step {t}: agents {pending.tolist()} form a rotation that one-cell "
+                    "moves into free cells cannot replay"
+                )
+            for i in movers:
+                d = target[i] - current[i]
+                step[i] = _DELTA_TO_ACTION[(int(d[0]), int(d[1]))]
+                current[i] = target[i]
+            actions.append(step)
+            pending = np.array([i for i in pending if i not in movers], dtype=np.int64)
+    if not actions:
+        return np.zeros((0, num_agents), dtype=np.int64)
+    return np.stack(actions)
+
+
+class DemonstrationTransform(Transform):
+    """Env transform that turns episodes into expert demonstrations (Paper III-C).
+
+    Reads the instance env b just reset to from the base env (``base_env.world.instances[b]``),
+    decides with probability ``p_demo`` whether it is a demonstration, plans it and emits the
+    plan's next joint action as ``("agents","expert_action")`` (stay outside demonstrations),
+    the root flag ``demonstration`` and the running count ``expert_failures``.
+
+    The draw for env b's k-th episode comes from ``SeedSequence((env seed, b, k))``, so it is a
+    function of the env's seed and history only (reseeding the env restarts it).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        num_agents: int,
+        p_demo: float,
+        planner: str,
+        time_limit: float,
+        inflation: float = 2.0,
+    ) -> None:
+        super().__init__(in_keys=[], out_keys=[EXPERT_ACTION, DEMONSTRATION, EXPERT_FAILURES])
+        self.num_envs = int(num_envs)
+        self.num_agents = int(num_agents)
+        self.p_demo = float(p_demo)
+        self.planner = planner
+        self.time_limit = float(time_limit)
+        self.inflation = float(inflation)
+        self._plans: list[np.ndarray | None] = [None] * self.num_envs
+        self._cursor = np.zeros(self.num_envs, dtype=np.int64)
+        self._episode = np.zeros(self.num_envs, dtype=np.int64)
+        self._failures = np.zeros(self.num_envs, dtype=np.int64)
+        self._seen_seed: int | None = None
+
+    # -- specs ------------------------------------------------------------------------------------
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        b, a = self.num_envs, self.num_agents
+        observation_spec[GROUP][EXPERT_ACTION[1]] = Categorical(
+            5, shape=(b, a), dtype=torch.int64, device=observation_spec.device
+        )
+        observation_spec[DEMONSTRATION] = Categorical(
+            2, shape=(b, 1), dtype=torch.bool, device=observation_spec.device
+        )
+        observation_spec[EXPERT_FAILURES] = Unbounded(
+            shape=(b, 1), dtype=torch.int64, device=observation_spec.device
+        )
+        return observation_spec
+
+    # -- planning ---------------------------------------------------------------------------------
+    def _world(self) -> Any:
+        return self.parent.base_env.world
+
+    def _plan(self, instance: Any) -> np.ndarray | None:
+        from cramp import solve
+
+        kwargs: dict[str, Any] = {"time_limit": self.time_limit}
+        if self.planner == "odrmstar":
+            kwargs["inflation"] = self.inflation
+        solution = solve(instance, planner=self.planner, **kwargs)
+        if not solution.success or solution.paths is None:
+            return None
+        try:
+            return plan_to_actions(solution.paths)
+        except DemonstrationError:
+            return None
+
+    def _start_episodes(self, envs: np.ndarray) -> None:
+        world = self._world()
+        seed = int(getattr(world, "_seed", 0))
+        if seed != self._seen_seed:
+            # The env was reseeded: restart the per-env episode numbering with it.
+            self._seen_seed = seed
+            self._episode[:] = 0
+        for b in envs:
+            draw = np.random.default_rng(
+                np.random.SeedSequence((seed, int(b), int(self._episode[b])))
+            ).random()
+            self._episode[b] += 1
+            self._plans[b] = None
+            self._cursor[b] = 0
+            if draw < self.p_demo:
+                plan = self._plan(world.instances[b])
+                if plan is None:
+                    self._failures[b] += 1
+                else:
+                    self._plans[b] = plan
+
+    def _write(self, td: TensorDictBase) -> TensorDictBase:
+        actions = np.zeros((self.num_envs, self.num_agents), dtype=np.int64)
+        flags = np.zeros((self.num_envs, 1), dtype=np.bool_)
+        for b, plan in enumerate(self._plans):
+            if plan is None:
+                continue
+            flags[b] = True
+            if self._cursor[b] < len(plan):
+                actions[b] = plan[self._cursor[b]]
+        device = td.device
+        td.set(EXPERT_ACTION, torch.as_tensor(actions, device=device))
+        td.set(DEMONSTRATION, torch.as_tensor(flags, device=device))
+        td.set(EXPERT_FAILURES, torch.as_tensor(self._failures[:, None].copy(), device=device))
+        return td
+
+    # -- TorchRL hooks ----------------------------------------------------------------------------
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        if reset is None:
+            envs = np.arange(self.num_envs)
+        else:
+            envs = np.flatnonzero(reset.reshape(self.num_envs).cpu().numpy())
+        self._start_episodes(envs)
+        return self._write(tensordict_reset)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        demo = tensordict.get(DEMONSTRATION, None)
+        executed = tensordict.get((GROUP, "action")).cpu().numpy()
+        for b, plan in enumerate(self._plans):
+            if plan is None:
+                continue
+            expected = plan[self._cursor[b]] if self._cursor[b] < len(plan) else None
+            replayed = demo is not None and bool(demo[b].item())
+            if expected is None or not replayed or not np.array_equal(executed[b], expected):
+                # The policy did not replay the plan (or it ran out): the rest is RL.
+                self._plans[b] = None
+                continue
+            self._cursor[b] += 1
+        return self._write(next_tensordict)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict
+
+
+class _Override(nn.Module):
+    """``action <- expert_action`` in demonstration envs (broadcast over agents)."""
+
+    def forward(
+        self, action: torch.Tensor, expert_action: torch.Tensor, demonstration: torch.Tensor
+    ) -> torch.Tensor:
+        flag = demonstration.reshape(*demonstration.shape[:-1], 1).expand_as(action)
+        return torch.where(flag, expert_action, action)
+
+
+def with_expert_override(policy: TensorDictModule | TensorDictSequential) -> TensorDictSequential:
+    """The collection ``policy`` followed by the replay of the expert's action where the env is
+    in a demonstration episode; the stored ``("agents","action")`` is the executed action."""
+    override = TensorDictModule(
+        _Override(), in_keys=[(GROUP, "action"), EXPERT_ACTION, DEMONSTRATION],
+        out_keys=[(GROUP, "action")],
+    )
+    return TensorDictSequential(policy, override)

@@ -1,0 +1,361 @@
+"""The training loop: collect -> advantages -> minibatch updates -> log -> eval -> checkpoint.
+
+Paper III-B (A2C/A3C with auxiliary heads), III-C (demonstrations). One iteration consumes one
+collector batch of ``num_workers x envs_per_worker x steps_per_batch`` env-steps.
+
+Stopping: ``total_frames``, ``max_minutes``, SIGINT or SIGTERM end the run at the next
+iteration boundary with a final checkpoint and exit status 0 (a second SIGINT aborts at once).
+A collector worker that dies raises :class:`CollectorWorkerError` and leaves the checkpoints as
+they were.
+
+Resume rule (episode boundary): a checkpoint holds the model, optimizer, counters and every
+learner RNG, not the envs' in-flight episodes. A resumed run starts fresh episodes whose
+instance streams are seeded from ``(seed, iterations done)``. With ``collector.kind=single``
+and ``collector.reset_each_batch=true`` every batch starts fresh episodes from
+``(seed, iteration)`` anyway, so the resumed run reproduces the uninterrupted one bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import signal
+import time
+import warnings
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from torchrl.modules import set_recurrent_mode
+
+from cramp.models import build_policy
+from cramp.training import checkpoint as ckpt
+from cramp.training.collectors import (
+    CollectorWorkerError,
+    build_collector,
+    derive_seed,
+    next_batch,
+    sequences,
+)
+from cramp.training.config import ConfigError, TrainConfig, flatten, to_plain_dict
+from cramp.training.demonstrations import with_expert_override
+from cramp.training.environment import make_training_env
+from cramp.training.metrics import MetricsWriter, batch_metrics, console_line, tensor_stats
+from cramp.training.objective import build_objective, total_loss
+from cramp.training.rng import capture_rng_state, restore_rng_state, seed_everything
+from cramp.training.rollout import greedy_episodes
+
+EXIT_OK = 0
+
+
+class StopFlag:
+    """SIGINT/SIGTERM set a flag the loop checks at iteration boundaries; a second SIGINT
+    raises ``KeyboardInterrupt`` (forced exit). Handlers are restored by :meth:`restore`."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.reason is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.reason = signal.Signals(signum).name
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+
+def learning_rate(cfg: TrainConfig, frames: int) -> float:
+    """The schedule of ``optim.lr_schedule`` at ``frames`` collected env-steps."""
+    opt = cfg.optim
+    if opt.lr_schedule == "constant" or cfg.total_frames <= 0:
+        return opt.lr
+    progress = min(1.0, frames / cfg.total_frames)
+    end = opt.lr_end_factor
+    if opt.lr_schedule == "linear":
+        factor = 1.0 - (1.0 - end) * progress
+    else:
+        factor = end + (1.0 - end) * 0.5 * (1.0 + math.cos(math.pi * progress))
+    return opt.lr * factor
+
+
+def held_out_instances(cfg: TrainConfig) -> list:
+    """The fixed evaluation set: ``eval.num_instances`` random instances from ``eval.seed``."""
+    from cramp.instances import random_instance
+
+    ev = cfg.eval
+    rng = np.random.default_rng(ev.seed)
+    size = ev.size if ev.size is not None else cfg.env.size
+    density = ev.density if ev.density is not None else cfg.env.density
+    agents = ev.num_agents if ev.num_agents is not None else cfg.env.num_agents
+    return [random_instance(size, density, agents, rng) for _ in range(ev.num_instances)]
+
+
+def _comparable(tree: dict) -> dict:
+    # Keys a resumed run may change freely (how long, how often, where logs go).
+    skip = {"resume", "total_frames", "max_minutes", "logger", "checkpoint", "eval"}
+    return {k: v for k, v in tree.items() if k not in skip}
+
+
+class Trainer:
+    """One training run in ``run_dir`` (checkpoints in ``run_dir/<checkpoint.dir>``)."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path) -> None:
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.ckpt_dir = self.run_dir / cfg.checkpoint.dir
+        self.config_yaml = yaml.safe_dump(to_plain_dict(cfg), sort_keys=True)
+        self.iteration = 0
+        self.frames = 0
+        self.agent_steps = 0
+        self.wall_s = 0.0
+        self.last_checkpoint: Path | None = None
+
+    # -- setup --------------------------------------------------------------------------------
+    def _setup(self) -> dict[str, Any] | None:
+        cfg = self.cfg
+        if cfg.deterministic:
+            torch.use_deterministic_algorithms(True)
+            torch.set_num_threads(1)
+        seed_everything(cfg.seed)
+        self.modules = build_policy(cfg.model, cfg.env.num_agents)
+        self.loss, self.estimator = build_objective(self.modules, cfg.loss)
+        self.params = list(self.loss.parameters())
+        optim_cls = torch.optim.NAdam if cfg.optim.name == "nadam" else torch.optim.Adam
+        self.optimizer = optim_cls(
+            self.params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay
+        )
+        loaded = ckpt.load_latest_valid(self.ckpt_dir) if cfg.resume else None
+        if cfg.resume and loaded is None:
+            warnings.warn(
+                f"resume=true but no valid checkpoint in {self.ckpt_dir}; starting fresh",
+                RuntimeWarning, stacklevel=2,
+            )
+        if loaded is not None:
+            self._load(loaded)
+        return loaded.payload if loaded is not None else None
+
+    def _load(self, loaded: ckpt.LoadedCheckpoint) -> None:
+        payload = loaded.payload
+        stored = yaml.safe_load(payload["config_yaml"])
+        now = yaml.safe_load(self.config_yaml)
+        if _comparable(stored) != _comparable(now):
+            diff = sorted(
+                k for k in set(_comparable(stored)) | set(_comparable(now))
+                if stored.get(k) != now.get(k)
+            )
+            raise ConfigError(
+                [f"resume: {loaded.path} was written with different {k!r} settings" for k in diff]
+            )
+        self.loss.load_state_dict(payload["loss"])
+        self.optimizer.load_state_dict(payload["optimizer"])
+        counters = payload["counters"]
+        self.iteration = int(counters["iteration"])
+        self.frames = int(counters["frames"])
+        self.agent_steps = int(counters["agent_steps"])
+        self.wall_s = float(counters["wall_s"])
+        print(f"resumed from {loaded.path} (iteration {self.iteration}, frames {self.frames})")
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def save_checkpoint(self, reason: str) -> Path:
+        payload = {
+            "config_yaml": self.config_yaml,
+            "model": self.modules.network.state_dict(),
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "counters": {
+                "iteration": self.iteration,
+                "frames": self.frames,
+                "agent_steps": self.agent_steps,
+                "wall_s": self.wall_s,
+                "reason": reason,
+            },
+            "rng": capture_rng_state(),
+        }
+        self.last_checkpoint = ckpt.save(
+            self.ckpt_dir, payload, frames=self.frames, keep_last=self.cfg.checkpoint.keep_last
+        )
+        return self.last_checkpoint
+
+    # -- evaluation ------------------------------------------------------------------------------
+    def evaluate(self) -> dict[str, float]:
+        """Greedy episodes on the held-out set; does not touch the training RNG streams."""
+        with torch.random.fork_rng(devices=[]):
+            results = greedy_episodes(self.eval_env, self.modules.greedy_policy,
+                                      self.cfg.eval.max_steps)
+        return {f"eval/{k}": v for k, v in results.summary().items()}
+
+    # -- one update -----------------------------------------------------------------------------
+    def update(self, batch) -> dict[str, float]:
+        cfg = self.cfg
+        lr = learning_rate(cfg, self.frames)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        seqs = sequences(batch)
+        with torch.no_grad(), set_recurrent_mode(True):
+            seqs = self.estimator(seqs)
+        num = seqs.shape[0]
+        chunks = max(1, min(cfg.optim.num_minibatches, num))
+        logged: dict[str, list[float]] = {}
+        grad_norms = []
+        for _ in range(cfg.optim.epochs):
+            for idx in torch.randperm(num).tensor_split(chunks):
+                terms = self.loss(seqs[idx])
+                loss = total_loss(terms)
+                if not torch.isfinite(loss):
+                    bad = [k for k, v in terms.items() if not torch.isfinite(v).all()]
+                    raise FloatingPointError(
+                        f"non-finite loss at iteration {self.iteration} (terms {bad})"
+                    )
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                norm = torch.nn.utils.clip_grad_norm_(
+                    self.params, cfg.optim.max_grad_norm, error_if_nonfinite=True
+                )
+                self.optimizer.step()
+                grad_norms.append(float(norm))
+                for k, v in tensor_stats(dict(terms.items())).items():
+                    name = f"loss/{k[5:]}" if k.startswith("loss_") else f"stats/{k}"
+                    logged.setdefault(name, []).append(v)
+                logged.setdefault("loss/total", []).append(float(loss.detach()))
+        out = {k: float(np.mean(v)) for k, v in logged.items()}
+        out["optim/grad_norm"] = float(np.mean(grad_norms))
+        out["optim/lr"] = lr
+        return out
+
+    # -- the run --------------------------------------------------------------------------------
+    def run(self) -> int:
+        cfg = self.cfg
+        loaded_payload = self._setup()
+        policy = self.modules.policy
+        if cfg.expert.p_demo > 0:
+            policy = with_expert_override(policy)
+        self.eval_env = None
+        if cfg.eval.every_iterations > 0:
+            eval_env_cfg = dataclasses.replace(cfg.env, max_steps=cfg.eval.max_steps)
+            self.eval_env = make_training_env(
+                eval_env_cfg, cfg.model, cfg.eval.num_instances, seed=0,
+                instances=held_out_instances(cfg),
+            )
+        collector = build_collector(cfg, policy, epoch=self.iteration)
+        writer = MetricsWriter(
+            self.run_dir, cfg.logger.exp_name, cfg.logger.tensorboard, cfg.logger.csv,
+            hparams=flatten(to_plain_dict(cfg)), csv_columns=_csv_columns(),
+            append=loaded_payload is not None,
+        )
+        if loaded_payload is not None:
+            # Last, so that building models/envs/collectors above did not consume the streams.
+            restore_rng_state(loaded_payload["rng"])
+        stop = StopFlag().install()
+        start = time.monotonic()
+        start_wall = self.wall_s
+        last_ckpt_time = time.monotonic()
+        iterator = iter(collector)
+        try:
+            while True:
+                if cfg.collector.kind == "single" and cfg.collector.reset_each_batch:
+                    collector.env.set_seed(derive_seed(cfg.seed, "batch", self.iteration))
+                t0 = time.monotonic()
+                try:
+                    batch = next_batch(iterator, cfg.collector.kind)
+                except CollectorWorkerError:
+                    if stop.reason is None:
+                        raise
+                    # SIGTERM sent to the whole process group (timeout, Slurm, a shell's kill
+                    # of the job) also stops the workers: the batch in flight is lost, the last
+                    # update is complete, so this is still a clean stop.
+                    self.save_checkpoint(stop.reason)
+                    print(f"stopping ({stop.reason}); checkpoint {self.last_checkpoint}")
+                    break
+                t1 = time.monotonic()
+                row = self.update(batch)
+                t2 = time.monotonic()
+                self.iteration += 1
+                frames = int(batch.numel())
+                self.frames += frames
+                self.agent_steps += frames * cfg.env.num_agents
+                self.wall_s = start_wall + (t2 - start)
+                row.update(batch_metrics(batch))
+                row.update({
+                    "iteration": self.iteration,
+                    "frames": self.frames,
+                    "agent_steps": self.agent_steps,
+                    "wall_s": self.wall_s,
+                    "time/collect_s": t1 - t0,
+                    "time/update_s": t2 - t1,
+                    "time/agent_steps_per_s": frames * cfg.env.num_agents / max(t2 - t0, 1e-9),
+                })
+                if self.eval_env is not None and self.iteration % cfg.eval.every_iterations == 0:
+                    row.update(self.evaluate())
+                writer.write(row, self.frames)
+                if cfg.logger.console_every and self.iteration % cfg.logger.console_every == 0:
+                    console_line(row)
+                done_reason = self._stop_reason(stop, start)
+                due = (
+                    self.iteration % cfg.checkpoint.every_iterations == 0
+                    or time.monotonic() - last_ckpt_time >= cfg.checkpoint.every_seconds
+                )
+                if done_reason is not None or due:
+                    self.save_checkpoint(done_reason or "periodic")
+                    last_ckpt_time = time.monotonic()
+                if done_reason is not None:
+                    print(f"stopping ({done_reason}); checkpoint {self.last_checkpoint}")
+                    break
+        finally:
+            stop.restore()
+            writer.close()
+            try:
+                collector.shutdown()
+            except (RuntimeError, ValueError, OSError) as err:
+                # After a worker died TorchRL has already torn the others down.
+                warnings.warn(f"collector shutdown: {err}", RuntimeWarning, stacklevel=2)
+        return EXIT_OK
+
+    def _stop_reason(self, stop: StopFlag, start: float) -> str | None:
+        cfg = self.cfg
+        if stop.reason is not None:
+            return stop.reason
+        if cfg.total_frames and self.frames >= cfg.total_frames:
+            return "total_frames"
+        if cfg.max_minutes and (time.monotonic() - start) >= cfg.max_minutes * 60:
+            return "max_minutes"
+        return None
+
+
+def _csv_columns() -> list[str]:
+    from cramp.envs.config import REWARD_TERMS
+
+    episode = ["return", "success_rate", "length", "makespan", "collisions_agent",
+               "collisions_obstacle", "collisions_bounds", "collisions_total", "moves"]
+    evaluation = ["success_rate", "makespan_all", "makespan_success", "collisions_agent",
+                  "collisions_obstacle", "collisions_bounds", "collisions_total", "total_moves"]
+    return [
+        "loss/total", *_loss_term_names(),
+        "optim/lr", "optim/grad_norm",
+        "time/collect_s", "time/update_s", "time/agent_steps_per_s", "episodes",
+        *(f"episode/{k}" for k in episode),
+        *(f"reward/{k}" for k in (*REWARD_TERMS, "total")),
+        "demo/share", "demo/expert_failures_total",
+        *(f"eval/{k}" for k in evaluation),
+    ]
+
+
+def _loss_term_names() -> list[str]:
+    from cramp.training.objective import LOGGED_TERMS
+
+    return list(LOGGED_TERMS)
+
+
+def run_training(cfg: TrainConfig, run_dir: Path) -> int:
+    """Train ``cfg`` in ``run_dir``; returns the process exit status."""
+    return Trainer(dataclasses.replace(cfg), run_dir).run()

@@ -1,0 +1,121 @@
+"""Training metrics: batch statistics, tensorboard + CSV writers, console progress line.
+
+Metric names (tensorboard tags and CSV columns) are documented in docs/training.md.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TextIO
+
+import torch
+from tensordict import TensorDictBase
+
+from cramp.envs.config import REWARD_TERMS
+
+GROUP = "agents"
+
+
+def batch_metrics(batch: TensorDictBase) -> dict[str, float]:
+    """Episode and reward statistics of one collected batch ``[..., T]``.
+
+    Episode figures (return, success, makespan, collisions by type) average over the episodes
+    that ended inside the batch; reward components are means per agent-step; the
+    demonstration share is the fraction of env-steps that belong to demonstration episodes.
+    """
+    nxt = batch.get("next")
+    done = nxt.get("done").squeeze(-1)
+    out: dict[str, float] = {"episodes": float(done.sum())}
+    for term in REWARD_TERMS:
+        out[f"reward/{term}"] = float(nxt.get((GROUP, "reward_terms", term)).mean())
+    out["reward/total"] = float(nxt.get((GROUP, "reward")).mean())
+    if done.any():
+        terminated = nxt.get("terminated").squeeze(-1)[done]
+        length = nxt.get("step_count").squeeze(-1)[done].float()
+        coll = nxt.get("episode_collisions")[done].float()
+        out["episode/return"] = float(nxt.get((GROUP, "episode_reward"))[done].mean())
+        out["episode/success_rate"] = float(terminated.float().mean())
+        out["episode/length"] = float(length.mean())
+        out["episode/makespan"] = (
+            float(length[terminated].mean()) if terminated.any() else float("nan")
+        )
+        out["episode/collisions_agent"] = float(coll[:, 0].mean())
+        out["episode/collisions_obstacle"] = float(coll[:, 1].mean())
+        out["episode/collisions_bounds"] = float(coll[:, 2].mean())
+        out["episode/collisions_total"] = float(coll.sum(-1).mean())
+        out["episode/moves"] = float(nxt.get("episode_moves").squeeze(-1)[done].float().mean())
+    if "demonstration" in batch.keys():
+        out["demo/share"] = float(batch.get("demonstration").float().mean())
+        failures = nxt.get("expert_failures")[..., -1, :]
+        out["demo/expert_failures_total"] = float(failures.sum())
+    return out
+
+
+class MetricsWriter:
+    """Tensorboard events (torchrl ``TensorboardLogger``) and ``metrics.csv`` in ``run_dir``."""
+
+    def __init__(
+        self, run_dir: Path, exp_name: str, tensorboard: bool, use_csv: bool,
+        hparams: Mapping[str, Any], csv_columns: list[str], append: bool,
+    ) -> None:
+        self.tb = None
+        if tensorboard:
+            from torchrl.record.loggers import TensorboardLogger
+
+            self.tb = TensorboardLogger(exp_name=exp_name, log_dir=str(run_dir / "tensorboard"))
+            self.tb.log_hparams(dict(hparams))
+        self.columns = ["iteration", "frames", "agent_steps", "wall_s", *csv_columns]
+        self._csv_file: TextIO | None = None
+        self._csv = None
+        if use_csv:
+            path = run_dir / "metrics.csv"
+            resume = append and path.exists()
+            self._csv_file = open(path, "a" if resume else "w", newline="")  # noqa: SIM115
+            self._csv = csv.DictWriter(self._csv_file, self.columns, extrasaction="ignore")
+            if not resume:
+                self._csv.writeheader()
+
+    def write(self, row: Mapping[str, float], frames: int) -> None:
+        if self.tb is not None:
+            scalars = {k: v for k, v in row.items() if isinstance(v, (int, float))
+                       and math.isfinite(v) and k not in ("iteration", "frames")}
+            self.tb.log_metrics(scalars, step=frames)
+        if self._csv is not None:
+            self._csv.writerow({k: row.get(k, "") for k in self.columns})
+            self._csv_file.flush()
+
+    def close(self) -> None:
+        if self._csv_file is not None:
+            self._csv_file.close()
+        if self.tb is not None:
+            self.tb.experiment.flush()
+            self.tb.experiment.close()
+
+
+def console_line(row: Mapping[str, float], stream: TextIO = sys.stdout) -> None:
+    """One progress line with the headline numbers."""
+
+    def fmt(key: str, spec: str = ".2f") -> str:
+        value = row.get(key)
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return "-"
+        return format(value, spec)
+
+    print(
+        f"it {int(row['iteration']):5d} | frames {int(row['frames']):9d} | "
+        f"{fmt('time/agent_steps_per_s', '.0f')} agent-steps/s | "
+        f"return {fmt('episode/return')} | success {fmt('episode/success_rate')} | "
+        f"eval {fmt('eval/success_rate')} | demo {fmt('demo/share')} | "
+        f"loss {fmt('loss/total', '.3f')} | lr {fmt('optim/lr', '.1e')}",
+        file=stream,
+        flush=True,
+    )
+
+
+def tensor_stats(values: Mapping[str, torch.Tensor]) -> dict[str, float]:
+    """``{name: float}`` of scalar tensors (loss terms) for logging."""
+    return {k: float(v.detach().mean()) for k, v in values.items()}

@@ -1,0 +1,88 @@
+"""Greedy episodes of a policy in a batched env: held-out evaluation and ``planner="policy"``.
+
+Each env plays exactly one episode (the first): it ends when all agents are on their goals
+(success, makespan = steps taken) or at ``max_steps`` (failure). Later auto-reset episodes are
+ignored, so a fixed instance set gives one result per instance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+
+GROUP = "agents"
+
+
+@dataclass
+class EpisodeResults:
+    """Per-env outcome of one greedy episode, each array indexed by env (``[B]`` or ``[B, ...]``).
+
+    ``paths`` is ``int64[T+1, B, A, 2]`` (positions after each step; rows after an env's episode
+    ended repeat its final positions). ``collisions`` counts agent/obstacle/bounds collisions.
+    """
+
+    success: np.ndarray
+    steps: np.ndarray
+    collisions: np.ndarray
+    moves: np.ndarray
+    paths: np.ndarray
+
+    def summary(self) -> dict[str, float]:
+        """Success rate, mean makespan over successes (and over all, failures at the cap),
+        mean collisions by type, mean moves."""
+        ok = self.success
+        out = {
+            "success_rate": float(ok.mean()),
+            "makespan_all": float(self.steps.mean()),
+            "makespan_success": float(self.steps[ok].mean()) if ok.any() else float("nan"),
+            "collisions_agent": float(self.collisions[:, 0].mean()),
+            "collisions_obstacle": float(self.collisions[:, 1].mean()),
+            "collisions_bounds": float(self.collisions[:, 2].mean()),
+            "collisions_total": float(self.collisions.sum(axis=1).mean()),
+            "total_moves": float(self.moves.mean()),
+        }
+        return out
+
+
+@torch.no_grad()
+def greedy_episodes(env: EnvBase, policy: TensorDictBase, max_steps: int) -> EpisodeResults:
+    """Run ``policy`` (deterministic) until every env finished its first episode or
+    ``max_steps`` steps passed."""
+    num_envs = env.batch_size[0]
+    td = env.reset()
+    start = td.get((GROUP, "position")).cpu().numpy()
+    num_agents = start.shape[1]
+    finished = np.zeros(num_envs, dtype=bool)
+    success = np.zeros(num_envs, dtype=bool)
+    steps = np.full(num_envs, max_steps, dtype=np.int64)
+    collisions = np.zeros((num_envs, 3), dtype=np.int64)
+    moves = np.zeros(num_envs, dtype=np.int64)
+    frames = [start]
+    last = start.copy()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(max_steps):
+            td = policy(td)
+            td, root = env.step_and_maybe_reset(td)
+            nxt = td.get("next")
+            done = nxt.get("done").reshape(num_envs).cpu().numpy()
+            terminated = nxt.get("terminated").reshape(num_envs).cpu().numpy()
+            positions = nxt.get((GROUP, "position")).cpu().numpy()
+            live = ~finished
+            last[live] = positions[live]
+            frames.append(last.copy())
+            ending = live & done
+            if ending.any():
+                success[ending] = terminated[ending]
+                steps[ending] = nxt.get("step_count").reshape(num_envs).cpu().numpy()[ending]
+                collisions[ending] = nxt.get("episode_collisions").cpu().numpy()[ending]
+                moves[ending] = nxt.get("episode_moves").reshape(num_envs).cpu().numpy()[ending]
+                finished |= ending
+            if finished.all():
+                break
+            td = root
+    paths = np.stack(frames).astype(np.int64).reshape(len(frames), num_envs, num_agents, 2)
+    return EpisodeResults(success, steps, collisions, moves, paths)

@@ -1,0 +1,68 @@
+"""``planner="policy"``: a checkpoint as a decentralised greedy planner (issue 4, "Contract")."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from cramp.experts.validation import validate
+from cramp.instances import random_instance
+from cramp.models import ModelConfig, build_policy
+from cramp.training import checkpoint as ckpt
+from cramp.training.config import TrainConfig, to_plain_dict
+from cramp.training.policy_planner import solve_with_policy
+
+TINY = ModelConfig(conv_channels=(4, 8), feature_dim=16, lstm_hidden=16, gnn_dims=(8,),
+                   head_hidden=(16,))
+
+
+@pytest.fixture()
+def checkpoint(tmp_path: Path) -> Path:
+    cfg = TrainConfig(model=TINY)
+    modules = build_policy(TINY, 4)
+    payload = {"config_yaml": yaml.safe_dump(to_plain_dict(cfg)),
+               "model": modules.network.state_dict()}
+    return ckpt.save(tmp_path / "checkpoints", payload, frames=0, keep_last=1)
+
+
+@pytest.mark.parametrize("system", ["priority", "soft"])
+def test_solution_holds_the_executed_paths(checkpoint: Path, system: str) -> None:
+    inst = random_instance(10, 0.1, 4, np.random.default_rng(1))
+    sol = solve_with_policy(inst, checkpoint, collision_system=system, max_steps=20)
+    assert sol.planner == "policy"
+    assert sol.paths is not None and sol.paths.shape[1:] == (4, 2)
+    assert 2 <= sol.paths.shape[0] <= 21
+    np.testing.assert_array_equal(sol.paths[0], np.asarray(inst.starts))
+    report = validate(inst, sol.paths, require_goals=False)
+    assert report.ok, report
+    assert sol.success == bool(np.all(sol.paths[-1] == np.asarray(inst.goals)))
+    again = solve_with_policy(inst, checkpoint.parent.parent, collision_system=system,
+                              max_steps=20)
+    np.testing.assert_array_equal(again.paths, sol.paths)
+
+
+def test_bad_arguments_are_named(checkpoint: Path) -> None:
+    inst = random_instance(10, 0.1, 4, np.random.default_rng(1))
+    with pytest.raises(ValueError, match="max_steps"):
+        solve_with_policy(inst, checkpoint, max_steps=0)
+    with pytest.raises(ValueError, match="collision_system"):
+        solve_with_policy(inst, checkpoint, collision_system="hard")
+    with pytest.raises(ckpt.CheckpointError, match="no such checkpoint"):
+        solve_with_policy(inst, checkpoint.parent.parent / "missing")
+
+
+def test_registered_with_cramp_solve(checkpoint: Path) -> None:
+    import cramp
+    from cramp.training.policy_planner import register
+
+    register()
+    inst = random_instance(10, 0.1, 4, np.random.default_rng(2))
+    sol = cramp.solve(inst, planner="policy", checkpoint=checkpoint, max_steps=16)
+    direct = solve_with_policy(inst, checkpoint, max_steps=16)
+    assert sol.planner == "policy"
+    np.testing.assert_array_equal(sol.paths, direct.paths)
+    assert sol.success == direct.success
+    assert sol.info["collisions_agent"] == direct.info["collisions_agent"]
