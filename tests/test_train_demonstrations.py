@@ -11,6 +11,7 @@ import torch
 import cramp
 from cramp.envs import make_env
 from cramp.experts import lacam
+from cramp.experts.demonstrations import DemonstrationError, plan_to_actions
 from cramp.experts.solution import Solution
 from cramp.instances import random_instance
 from cramp.models import ModelConfig, build_policy
@@ -18,8 +19,6 @@ from cramp.training.config import ExpertConfig, TrainEnvConfig
 from cramp.training.demonstrations import (
     DEMONSTRATION,
     EXPERT_ACTION,
-    DemonstrationError,
-    plan_to_actions,
     with_expert_override,
 )
 from cramp.training.environment import make_training_env
@@ -33,7 +32,7 @@ def _lacam_paths(instance) -> np.ndarray | None:
 def test_follower_waits_for_its_leader() -> None:
     # Agent 0 follows agent 1 along a row: 0 at (0,0) -> (0,1), 1 at (0,1) -> (0,2).
     paths = np.array([[[0, 0], [0, 1]], [[0, 1], [0, 2]]])
-    actions = plan_to_actions(paths)
+    actions = plan_to_actions(paths)[0]
     assert actions.tolist() == [[0, 4], [4, 0]]
 
 
@@ -59,7 +58,7 @@ def test_replay_reproduces_the_plan(system: str) -> None:
         paths = _lacam_paths(inst)
         assert paths is not None
         try:
-            actions = plan_to_actions(paths)
+            actions = plan_to_actions(paths, system)[0]
         except DemonstrationError:
             continue
         env = make_env(instances=[inst], max_steps=len(actions) + 5, collision_system=system)

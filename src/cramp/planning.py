@@ -87,6 +87,15 @@ register_planner(
     defaults={"inflation": 2.0},
 )
 register_planner("lacam", "cramp.experts.lacam:plan", options=("seed",), defaults={"seed": 0})
+# The learned policy (issue 4): runs a checkpoint greedily in the env. Registered lazily, so
+# `import cramp.planning` does not import torch; its executed paths may fail to reach the goals
+# but never conflict (the env's collision system forbids it), hence not "collision free".
+register_planner(
+    "policy",
+    "cramp.training.policy_planner:plan",
+    options=("checkpoint", "collision_system", "max_steps"),
+    collision_free=False,
+)
 
 
 def _check_instance(instance: Any) -> tuple[np.ndarray, np.ndarray]:

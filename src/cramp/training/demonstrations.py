@@ -2,7 +2,7 @@
 
 With probability ``p_demo`` an episode is a demonstration: at its reset the expert
 (``cramp.solve(instance, planner=...)``) plans the whole episode, the plan is turned into joint
-actions (:func:`plan_to_actions`), and the env emits them step by step as
+actions (:func:`cramp.experts.demonstrations.plan_to_actions`, for the env's collision system), and the env emits them step by step as
 ``("agents","expert_action")`` with a root ``demonstration`` flag. The collection policy
 replays them (:class:`ExpertOverride`), so the batch holds the actions that were executed, and
 the loss trains those rows with the imitation term instead of the RL terms.
@@ -24,68 +24,12 @@ from torch import nn
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from cramp.envs.rules import ACTION_DELTAS
+from cramp.experts.demonstrations import DemonstrationError, plan_to_actions
 
 GROUP = "agents"
 EXPERT_ACTION = (GROUP, "expert_action")
 DEMONSTRATION = "demonstration"
 EXPERT_FAILURES = "expert_failures"
-
-# (drow, dcol) -> action index, the inverse of ACTION_DELTAS.
-_DELTA_TO_ACTION = {(int(dr), int(dc)): a for a, (dr, dc) in enumerate(np.asarray(ACTION_DELTAS))}
-
-
-class DemonstrationError(ValueError):
-    """A plan that cannot be replayed in the env (bad step or an unresolvable rotation)."""
-
-
-def plan_to_actions(paths: np.ndarray) -> np.ndarray:
-    """Joint actions ``int64[S, A]`` whose replay visits the plan's configurations in order.
-
-    ``paths`` is ``int[T+1, A, 2]`` from a planner whose rules allow followers (an agent moving
-    into a cell its leader leaves in the same step). Under ``priority`` collisions a follower
-    with a smaller index than its leader would bump into it, and PRIMAL's validity mask forbids
-    moving into a currently occupied cell at all. So each plan step is split into env steps: an
-    agent moves only once its target cell is free at the start of the env step; others wait
-    (PRIMAL's ``parse_path`` delays such moves too). Every issued move then succeeds under both
-    ``priority`` and ``soft`` rules, and the env reaches exactly ``paths[t]`` after the env
-    steps of plan step ``t``. A plan step where every remaining mover waits on another (a
-    rotation) cannot be replayed one cell at a time and raises :class:`DemonstrationError`.
-    """
-    paths = np.asarray(paths, dtype=np.int64)
-    if paths.ndim != 3 or paths.shape[2] != 2 or paths.shape[0] < 1:
-        raise DemonstrationError(f"paths must have shape [T+1, A, 2], got {paths.shape}")
-    actions: list[np.ndarray] = []
-    current = paths[0].copy()
-    num_agents = paths.shape[1]
-    for t in range(1, paths.shape[0]):
-        target = paths[t]
-        delta = target - current
-        pending = np.flatnonzero(np.any(delta != 0, axis=1))
-        for i in pending:
-            if (int(delta[i, 0]), int(delta[i, 1])) not in _DELTA_TO_ACTION:
-                raise DemonstrationError(
-                    f"plan step {t}: agent {i} jumps from {tuple(current[i])} to {tuple(target[i])}"
-                )
-        while pending.size:
-            occupied = {(int(r), int(c)) for r, c in current}
-            step = np.zeros(num_agents, dtype=np.int64)
-            movers = [i for i in pending if (int(target[i, 0]), int(target[i, 1])) not in occupied]
-            if not movers:
-                raise DemonstrationError(
-                    f"plan step {t}: agents {pending.tolist()} form a rotation that one-cell "
-                    "moves into free cells cannot replay"
-                )
-            for i in movers:
-                d = target[i] - current[i]
-                step[i] = _DELTA_TO_ACTION[(int(d[0]), int(d[1]))]
-                current[i] = target[i]
-            actions.append(step)
-            pending = np.array([i for i in pending if i not in movers], dtype=np.int64)
-    if not actions:
-        return np.zeros((0, num_agents), dtype=np.int64)
-    return np.stack(actions)
-
 
 class DemonstrationTransform(Transform):
     """Env transform that turns episodes into expert demonstrations (Paper III-C).
@@ -107,6 +51,7 @@ class DemonstrationTransform(Transform):
         planner: str,
         time_limit: float,
         inflation: float = 2.0,
+        collision_system: str = "priority",
     ) -> None:
         super().__init__(in_keys=[], out_keys=[EXPERT_ACTION, DEMONSTRATION, EXPERT_FAILURES])
         self.num_envs = int(num_envs)
@@ -115,6 +60,7 @@ class DemonstrationTransform(Transform):
         self.planner = planner
         self.time_limit = float(time_limit)
         self.inflation = float(inflation)
+        self.collision_system = collision_system
         self._plans: list[np.ndarray | None] = [None] * self.num_envs
         self._cursor = np.zeros(self.num_envs, dtype=np.int64)
         self._episode = np.zeros(self.num_envs, dtype=np.int64)
@@ -149,7 +95,7 @@ class DemonstrationTransform(Transform):
         if not solution.success or solution.paths is None:
             return None
         try:
-            return plan_to_actions(solution.paths)
+            return plan_to_actions(solution.paths, self.collision_system)[0]
         except DemonstrationError:
             return None
 

@@ -70,6 +70,7 @@ def make_training_env(
                 planner=expert_cfg.planner,
                 time_limit=expert_cfg.time_limit,
                 inflation=expert_cfg.inflation,
+                collision_system=base.world.config.collision_system,
             )
         )
     return env
