@@ -3,8 +3,8 @@
 With probability ``p_demo`` an episode is a demonstration: at its reset the expert
 (``cramp.solve(instance, planner=...)``) plans the whole episode, the plan is turned into joint
 actions (:func:`cramp.experts.demonstrations.plan_to_actions`, for the env's collision
-system), and the env emits them step by step as ``("agents","expert_action")`` with a root ``demonstration`` flag. The collection policy
-replays them (:class:`ExpertOverride`), so the batch holds the actions that were executed, and
+system), and the env emits them step by step as ``("agents","expert_action")`` with a root
+``demonstration`` flag. The collection policy replays them (:class:`ExpertOverride`), so the batch holds the actions that were executed, and
 the loss trains those rows with the imitation term instead of the RL terms.
 
 An expert failure or time-out (``time_limit``) just makes the episode an RL one; it is counted
