@@ -4,8 +4,9 @@ With probability ``p_demo`` an episode is a demonstration: at its reset the expe
 (``cramp.solve(instance, planner=...)``) plans the whole episode, the plan is turned into joint
 actions (:func:`cramp.experts.demonstrations.plan_to_actions`, for the env's collision
 system), and the env emits them step by step as ``("agents","expert_action")`` with a root
-``demonstration`` flag. The collection policy replays them (:class:`ExpertOverride`), so the batch holds the actions that were executed, and
-the loss trains those rows with the imitation term instead of the RL terms.
+``demonstration`` flag. The collection policy replays them (:func:`with_expert_override`),
+so the batch holds the actions that were executed, and the loss trains those rows with the
+imitation term instead of the RL terms.
 
 An expert failure or time-out (``time_limit``) just makes the episode an RL one; it is counted
 in ``expert_failures``, never retried, so a hard instance cannot stall a collector worker
