@@ -1,7 +1,7 @@
 """``python -m cramp.evaluate [key=value ...]``: evaluate planners on a benchmark suite under
 the paper's protocol (Paper IV) and write records, tables, plots and animations.
 
-Hydra composes ``conf/evaluate.yaml`` (packaged as ``cramp/conf`` in wheels); every key is a
+Hydra composes ``conf/evaluate/evaluate.yaml`` (packaged as ``cramp/conf`` in wheels); every key is a
 command-line override, e.g. ``python -m cramp.evaluate suite=table1 planner=lacam limit=5``
 or ``planner=[policy,lacam] checkpoint=outputs/run/checkpoints/latest.pt render=2``. Outputs
 go to ``out`` (default ``eval/<suite>/<date_time>``). See docs/evaluation.md.
@@ -12,25 +12,14 @@ Exit status: 0 done; 2 invalid configuration (every problem listed).
 from __future__ import annotations
 
 import sys
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from cramp.config_tree import config_dir
+
 EXIT_CONFIG = 2
-
-
-def config_dir() -> str:
-    """The Hydra config tree: ``cramp/conf`` in an installed wheel, else the repo's ``conf/``."""
-    packaged = resources.files("cramp") / "conf"
-    if packaged.is_dir():
-        return str(packaged)
-    repo = Path(__file__).resolve().parents[2] / "conf"
-    if repo.is_dir():
-        return str(repo)
-    raise FileNotFoundError(f"cramp's config tree is missing: looked for {packaged} and {repo}")
 
 
 def build_config(raw: dict[str, Any]) -> Any:
@@ -58,7 +47,7 @@ def build_config(raw: dict[str, Any]) -> Any:
     )
 
 
-@hydra.main(config_path=config_dir(), config_name="evaluate", version_base="1.3")
+@hydra.main(config_path=config_dir("evaluate"), config_name="evaluate", version_base="1.3")
 def main(raw: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 

@@ -11,28 +11,15 @@ collector worker died or hung.
 from __future__ import annotations
 
 import sys
-from importlib import resources
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
+from cramp.config_tree import config_dir
+
 EXIT_CONFIG = 2
 EXIT_WORKER = 3
-
-
-def config_dir() -> str:
-    """The Hydra config tree: ``cramp/conf`` inside an installed wheel, else the repo's
-    ``conf/`` (editable installs)."""
-    packaged = resources.files("cramp") / "conf"
-    if packaged.is_dir():
-        return str(packaged)
-    repo = Path(__file__).resolve().parents[2] / "conf"
-    if repo.is_dir():
-        return str(repo)
-    raise FileNotFoundError(
-        f"cramp's config tree is missing: looked for {packaged} and {repo}"
-    )
 
 
 def _register() -> None:

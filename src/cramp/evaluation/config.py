@@ -1,5 +1,5 @@
 """`EvaluationConfig`: what ``python -m cramp.evaluate`` runs (the keys of
-``conf/evaluate.yaml``). Imports nothing heavy, so a bad command line is refused before torch
+``conf/evaluate/evaluate.yaml``). Imports nothing heavy, so a bad command line is refused before torch
 loads."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ PLANNERS = ("policy", *CENTRALISED_PLANNERS, *BASELINE_POLICIES)
 
 @dataclass
 class EvaluationConfig:
-    """What `evaluate` runs; the fields of ``conf/evaluate.yaml`` (docs/evaluation.md)."""
+    """What `evaluate` runs; the fields of ``conf/evaluate/evaluate.yaml`` (docs/evaluation.md)."""
 
     suite: str = "table1"
     planners: Sequence[str] = ("policy",)
