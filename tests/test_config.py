@@ -11,7 +11,10 @@ from cramp.train import config_dir
 from cramp.training.config import ConfigError, TrainConfig, build_config
 
 CONF = Path(config_dir())
-GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir())
+# Folders of conf/ that are not training config groups: the evaluate app's own tree and
+# Hydra's launcher presets.
+NOT_TRAINING_GROUPS = {"evaluate", "hydra"}
+GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name not in NOT_TRAINING_GROUPS)
 
 
 def _compose(*overrides: str):

@@ -1,8 +1,8 @@
 """``python -m cramp.evaluate [key=value ...]``: evaluate planners on a benchmark suite under
 the paper's protocol (Paper IV) and write records, tables, plots and animations.
 
-Hydra composes ``conf/evaluate/evaluate.yaml`` (packaged as ``cramp/conf`` in wheels); every key is a
-command-line override, e.g. ``python -m cramp.evaluate suite=table1 planner=lacam limit=5``
+Hydra composes ``conf/evaluate/evaluate.yaml`` (packaged as ``cramp/conf`` in wheels); every
+key is a command-line override, e.g. ``python -m cramp.evaluate suite=table1 planner=lacam limit=5``
 or ``planner=[policy,lacam] checkpoint=outputs/run/checkpoints/latest.pt render=2``. Outputs
 go to ``out`` (default ``eval/<suite>/<date_time>``). See docs/evaluation.md.
 

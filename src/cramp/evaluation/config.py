@@ -1,6 +1,6 @@
 """`EvaluationConfig`: what ``python -m cramp.evaluate`` runs (the keys of
-``conf/evaluate/evaluate.yaml``). Imports nothing heavy, so a bad command line is refused before torch
-loads."""
+``conf/evaluate/evaluate.yaml``). Imports nothing heavy, so a bad command line is refused
+before torch loads."""
 
 from __future__ import annotations
 
