@@ -32,14 +32,16 @@ import numpy as np
 
 __all__ = ["blocking_labels", "blocking_labels_reference"]
 
-_DROW = np.array([-1, 1, 0, 0], dtype=np.int64)
-_DCOL = np.array([0, 0, -1, 1], dtype=np.int64)
+
+@numba.njit(cache=True, inline="always")
+def _u(index: int) -> np.uint64:
+    """A (non-negative) index as unsigned, so numba skips its negative-index wrap-around."""
+    return np.uint64(index)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, boundscheck=False)
 def _bfs_from_goal(
     blocked: np.ndarray,
-    height: int,
     width: int,
     goal: int,
     target: int,
@@ -51,6 +53,8 @@ def _bfs_from_goal(
 ) -> int:
     """BFS over unblocked cells from ``goal`` until ``target`` is found; returns its distance.
 
+    Cells are flat indices of the bordered map (``width`` = map width + 2, the one-cell border
+    blocked), so the four neighbours are ``±1`` and ``±width`` with no bounds checks.
     Cells found carry ``stamp == mark`` and their distance in ``dist``. Returns -1 when the
     target cannot be reached (``target = -1`` explores the whole component), and -2 when the
     search reached ``stop_level`` (every cell closer than ``stop_level`` found, the target not
@@ -65,35 +69,29 @@ def _bfs_from_goal(
     queue[0] = goal
     head = 0
     tail = 1
+    steps = (-width, width, -1, 1)
     while head < tail:
-        flat = queue[head]
+        flat = queue[_u(head)]
         head += 1
-        level = dist[flat] + 1
+        level = dist[_u(flat)] + 1
         if stop_level >= 0 and level >= stop_level:
             return -2
-        row = flat // width
-        col = flat - row * width
-        for k in range(4):
-            r = row + _DROW[k]
-            c = col + _DCOL[k]
-            if r < 0 or r >= height or c < 0 or c >= width:
+        for step in steps:
+            nxt = flat + step
+            if blocked[_u(nxt)] or stamp[_u(nxt)] == mark:
                 continue
-            nxt = r * width + c
-            if blocked[nxt] or stamp[nxt] == mark:
-                continue
-            stamp[nxt] = mark
-            dist[nxt] = level
+            stamp[_u(nxt)] = mark
+            dist[_u(nxt)] = level
             if nxt == target:
                 return level
-            queue[tail] = nxt
+            queue[_u(tail)] = nxt
             tail += 1
     return -1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, boundscheck=False)
 def _local_reach(
     blocked: np.ndarray,
-    height: int,
     width: int,
     source: int,
     targets: np.ndarray,
@@ -105,8 +103,9 @@ def _local_reach(
     mark: int,
     queue: np.ndarray,
 ) -> int:
-    """Largest BFS distance from ``source`` to ``targets[first:count]`` over unblocked cells,
-    or -1 if one of them is more than ``limit`` steps away (the search stops there)."""
+    """Largest BFS distance from ``source`` to ``targets[first:count]`` over unblocked cells
+    of the bordered map, or -1 if one of them is more than ``limit`` steps away (the search
+    stops there)."""
     remaining = count - first
     if remaining <= 0:
         return 0
@@ -115,38 +114,32 @@ def _local_reach(
     queue[0] = source
     head = 0
     tail = 1
+    steps = (-width, width, -1, 1)
     while head < tail:
-        flat = queue[head]
+        flat = queue[_u(head)]
         head += 1
-        level = dist[flat] + 1
+        level = dist[_u(flat)] + 1
         if level > limit:
             return -1
-        row = flat // width
-        col = flat - row * width
-        for k in range(4):
-            r = row + _DROW[k]
-            c = col + _DCOL[k]
-            if r < 0 or r >= height or c < 0 or c >= width:
+        for step in steps:
+            nxt = flat + step
+            if blocked[_u(nxt)] or stamp[_u(nxt)] == mark:
                 continue
-            nxt = r * width + c
-            if blocked[nxt] or stamp[nxt] == mark:
-                continue
-            stamp[nxt] = mark
-            dist[nxt] = level
+            stamp[_u(nxt)] = mark
+            dist[_u(nxt)] = level
             for t in range(first, count):
                 if targets[t] == nxt:
                     remaining -= 1
             if remaining == 0:
                 return level
-            queue[tail] = nxt
+            queue[_u(tail)] = nxt
             tail += 1
     return -1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, boundscheck=False)
 def _through_and_around(
     width: int,
-    height: int,
     start: int,
     goal: int,
     adjacent: bool,
@@ -161,21 +154,16 @@ def _through_and_around(
 
     j's own cell is an obstacle in the maps, which is harmless: it is an endpoint, and a
     shortest path never comes back to it. So start -> exit is one step from the best neighbour
-    of j's cell, and exit -> goal is read off directly.
+    of j's cell, and exit -> goal is read off directly. Cells are bordered-map indices (the
+    border is never stamped, so it reads as unreached).
     """
-    start_row = start // width
-    start_col = start - start_row * width
     to_ego = 1 if adjacent else -1
     from_ego = -1
     around = -1
     for e in range(num_exits):
         to_exit = -1
         for k in range(4):
-            r = start_row + _DROW[k]
-            c = start_col + _DCOL[k]
-            if r < 0 or r >= height or c < 0 or c >= width:
-                continue
-            n = r * width + c
+            n = start + (-width, width, -1, 1)[k]
             if exit_stamp[e, n] == exit_mark[e]:
                 d = exit_dist[e, n] + 1
                 if to_exit < 0 or d < to_exit:
@@ -192,7 +180,7 @@ def _through_and_around(
     return through, around
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, boundscheck=False)
 def _blocking_kernel(
     obstacles: np.ndarray,
     heights: np.ndarray,
@@ -207,7 +195,8 @@ def _blocking_kernel(
     out: np.ndarray,
 ) -> None:
     num_envs, num_agents = positions.shape[0], positions.shape[1]
-    cells = obstacles.shape[1] * obstacles.shape[2]
+    # Bordered maps: a blocked one-cell ring around the map replaces every bounds check.
+    cells = (obstacles.shape[1] + 2) * (obstacles.shape[2] + 2)
     blocked = np.empty(cells, dtype=np.bool_)
     dist = np.empty(cells, dtype=np.int32)
     stamp = np.zeros(cells, dtype=np.int64)
@@ -224,33 +213,33 @@ def _blocking_kernel(
     limit = threshold + 1
     for b in range(num_envs):
         height = heights[b]
-        width = widths[b]
+        width = widths[b] + 2  # bordered: map cell (r, c) is (r + 1) * width + c + 1
+        blocked[: (height + 2) * width] = True
         for r in range(height):
-            for c in range(width):
-                blocked[r * width + c] = obstacles[b, r, c]
+            for c in range(widths[b]):
+                blocked[(r + 1) * width + c + 1] = obstacles[b, r, c]
         for i in range(num_agents):
             if not ego_mask[b, i]:
                 continue
             row = positions[b, i, 0]
             col = positions[b, i, 1]
-            ego = row * width + col
+            ego = (row + 1) * width + col + 1
             # Static obstacles plus every other agent inside the ego's window (the agents are
             # taken off again after this ego).
             count = 0
             for r in range(max(row - half, 0), min(row - half + fov, height)):
-                for c in range(max(col - half, 0), min(col - half + fov, width)):
+                for c in range(max(col - half, 0), min(col - half + fov, width - 2)):
                     j = occupancy[b, r + margin, c + margin]
                     if j >= 0 and j != i:
-                        blocked[r * width + c] = True
+                        blocked[(r + 1) * width + c + 1] = True
                         visible[count] = j
                         count += 1
             # Exits: the ego cell's free neighbours with all visible agents as obstacles.
             num_exits = 0
             for k in range(4):
-                r = row + _DROW[k]
-                c = col + _DCOL[k]
-                if 0 <= r < height and 0 <= c < width and not blocked[r * width + c]:
-                    exits[num_exits] = r * width + c
+                cell = ego + (-width, width, -1, 1)[k]
+                if not blocked[cell]:
+                    exits[num_exits] = cell
                     num_exits += 1
             # Shortcut for every j that is not next to the ego and whose goal is not the ego's
             # cell: its path through the cell enters and leaves through two exits, so if every
@@ -263,7 +252,7 @@ def _blocking_kernel(
                 for e in range(num_exits - 1):
                     mark += 1
                     reach = _local_reach(
-                        blocked, height, width, exits[e], exits, e + 1, num_exits, limit,
+                        blocked, width, exits[e], exits, e + 1, num_exits, limit,
                         dist, stamp, mark, queue,
                     )
                     if reach < 0:
@@ -273,8 +262,8 @@ def _blocking_kernel(
             maps_ready = False
             for n in range(count):
                 j = visible[n]
-                start = positions[b, j, 0] * width + positions[b, j, 1]
-                goal = goals[b, j, 0] * width + goals[b, j, 1]
+                start = (positions[b, j, 0] + 1) * width + positions[b, j, 1] + 1
+                goal = (goals[b, j, 0] + 1) * width + goals[b, j, 1] + 1
                 if goal == start:
                     continue  # already there: no path to lengthen
                 adjacent = abs(positions[b, j, 0] - row) + abs(positions[b, j, 1] - col) == 1
@@ -283,7 +272,7 @@ def _blocking_kernel(
                     blocked[start] = False
                     mark += 1
                     reach = _bfs_from_goal(
-                        blocked, height, width, goal, start, -1, dist, stamp, mark, queue
+                        blocked, width, goal, start, -1, dist, stamp, mark, queue
                     )
                     blocked[start] = True
                     if reach > 0:
@@ -299,7 +288,7 @@ def _blocking_kernel(
                     blocked[ego] = True
                     mark += 1
                     reach = _local_reach(
-                        blocked, height, width, start, exits, 0, num_exits, limit,
+                        blocked, width, start, exits, 0, num_exits, limit,
                         dist, stamp, mark, queue,
                     )
                     blocked[ego] = False
@@ -312,13 +301,13 @@ def _blocking_kernel(
                         mark += 1
                         exit_mark[e] = mark
                         _bfs_from_goal(
-                            blocked, height, width, exits[e], -1, -1,
+                            blocked, width, exits[e], -1, -1,
                             exit_dist[e], exit_stamp[e], mark, queue,
                         )
                     blocked[ego] = False
                     maps_ready = True
                 through, around = _through_and_around(
-                    width, height, start, goal, adjacent, num_exits,
+                    width, start, goal, adjacent, num_exits,
                     exit_dist, exit_stamp, exit_mark,
                 )
                 if through < 0 or (0 <= around < through + threshold):
@@ -328,7 +317,7 @@ def _blocking_kernel(
                 blocked[ego] = True
                 mark += 1
                 after = _bfs_from_goal(
-                    blocked, height, width, goal, start, through + threshold,
+                    blocked, width, goal, start, through + threshold,
                     dist, stamp, mark, queue,
                 )
                 blocked[ego] = False
@@ -338,7 +327,7 @@ def _blocking_kernel(
                     break
             for n in range(count):
                 j = visible[n]
-                blocked[positions[b, j, 0] * width + positions[b, j, 1]] = False
+                blocked[(positions[b, j, 0] + 1) * width + positions[b, j, 1] + 1] = False
 
 
 def blocking_labels(

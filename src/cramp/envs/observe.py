@@ -26,6 +26,8 @@ distance, ties by lower agent index), at most ``max_neighbors``; ``index`` (-1 p
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 
@@ -39,6 +41,7 @@ __all__ = [
     "observe_agents",
     "crowd_window_fits",
     "pad_world",
+    "ring_order",
     "wall_windows",
 ]
 
@@ -54,15 +57,6 @@ REVERSE_ACTION = np.array([-1, 2, 1, 4, 3], dtype=np.int64)
 # Row / column change of actions 0..4 (stay, up, down, left, right); same table as the rules.
 _DROW = np.array([0, -1, 1, 0, 0], dtype=np.int64)
 _DCOL = np.array([0, 0, 0, -1, 1], dtype=np.int64)
-
-
-@numba.njit(cache=True)
-def _clamp(value: int, low: int, high: int) -> int:
-    if value < low:
-        return low
-    if value > high:
-        return high
-    return value
 
 
 @numba.njit(cache=True)
@@ -155,6 +149,36 @@ def wall_windows(
     return out
 
 
+def ring_order(fov: int) -> tuple[np.ndarray, np.ndarray]:
+    """Window cells sorted by squared distance from the agent's cell (ties by cell index):
+    ``(cell int64[fov*fov], d2 int64[fov*fov])`` with ``cell = wr * fov + wc``.
+
+    Scanning the window in this order meets the agents nearest first, so the neighbour list
+    comes out (almost) sorted and only agents at equal distance need reordering by index.
+    """
+    return _ring_order_cached(int(fov))
+
+
+@functools.lru_cache(maxsize=8)
+def _ring_order_cached(fov: int) -> tuple[np.ndarray, np.ndarray]:
+    half = fov // 2
+    window_row, window_col = np.divmod(np.arange(fov * fov, dtype=np.int64), fov)
+    d2 = (window_row - half) ** 2 + (window_col - half) ** 2
+    order = np.argsort(d2, kind="stable").astype(np.int64)
+    cells, distances = order, d2[order].astype(np.int64)
+    cells.setflags(write=False)
+    distances.setflags(write=False)
+    return cells, distances
+
+
+@numba.njit(cache=True, inline="always")
+def _u(index: int) -> np.uint64:
+    """An index as unsigned: numba then skips its negative-index wrap-around, two instructions
+    on every array access, which made up a fifth of `_observe_kernel`. Only for indices that
+    are non-negative by construction."""
+    return np.uint64(index)
+
+
 @numba.njit(cache=True, boundscheck=False)
 def _observe_kernel(
     walls: np.ndarray,
@@ -171,6 +195,8 @@ def _observe_kernel(
     drow: np.ndarray,
     dcol: np.ndarray,
     reverse: np.ndarray,
+    ring_cell: np.ndarray,
+    ring_d2: np.ndarray,
     observation: np.ndarray,
     goal_vector: np.ndarray,
     action_mask: np.ndarray,
@@ -180,139 +206,157 @@ def _observe_kernel(
     neighbor_mask: np.ndarray,
     crowd_density: np.ndarray,
 ) -> None:
+    """Writes every element of every output (they may come from ``np.empty``).
+
+    All arrays are C-contiguous and read through flat views, so each access is one offset.
+    """
     num_envs, num_agents = positions.shape[0], positions.shape[1]
     padded_height, padded_width = walls.shape[1], walls.shape[2]
     crowd_half = crowd_window // 2
-    map_height = padded_height - 2 * margin
     map_width = padded_width - 2 * margin
-    # The obstacle channel comes from the per-episode table as 4-byte words (fov even: every
-    # channel starts on a word boundary), 4x fewer stores than bytes.
+    plane = fov * fov
+    half = fov // 2
+    n = max_neighbors
+    # An agent's record (4 planes) is 4 * plane bytes, so it is cleared as plane 4-byte words;
+    # the obstacle plane comes from the per-episode table as words too when fov is even (every
+    # plane then starts on a word boundary), 4x fewer stores than bytes.
     use_windows = windows.shape[1] > 0
-    obs_words = observation.reshape(-1).view(np.uint32) if use_windows else np.empty(
-        0, dtype=np.uint32
-    )
-    plane_words = fov * fov // 4
+    obs_words = observation.reshape(-1).view(np.uint32)
+    window_words = windows.reshape(-1)
+    plane_words = plane // 4
+    cells_per_env = windows.shape[1]
     # 1 / Euclidean distance of every squared window offset, so neighbour weights are lookups.
-    inverse_distance = np.zeros(2 * fov * fov + 1, dtype=np.float32)
+    inverse_distance = np.zeros(2 * plane + 1, dtype=np.float32)
     for d2 in range(1, inverse_distance.shape[0]):
         inverse_distance[d2] = 1.0 / np.sqrt(d2)
     # Flat views: the scans below are plain pointer arithmetic on contiguous rows.
     wall_flat = walls.reshape(-1)
     occ_flat = occupancy.reshape(-1)
     obs_flat = observation.reshape(-1)
-    plane = fov * fov
-    half = fov // 2
-    # Agents of the env sorted by row (counting sort): the agents that can be inside a window
-    # are one contiguous run, rows top..top+fov-1, so nobody scans all A agents or all cells.
-    row_start = np.zeros(map_height + 1, dtype=np.int64)
-    by_row = np.empty(num_agents, dtype=np.int64)
-    fill = np.empty(map_height, dtype=np.int64)
-    # Sort keys of the kept neighbours, ascending.
-    slot_key = np.empty(max_neighbors, dtype=np.int64)
-    # Agents found in the window (self included), in row order, and the neighbours' sort keys.
-    found = np.empty(num_agents, dtype=np.int64)
-    keys = np.empty(num_agents, dtype=np.int64)
+    position_flat = positions.reshape(-1)
+    goal_flat = goals.reshape(-1)
+    goal_vector_flat = goal_vector.reshape(-1)
+    mask_flat = action_mask.reshape(-1)
+    index_flat = neighbor_index.reshape(-1)
+    offset_flat = neighbor_offset.reshape(-1)
+    weight_flat = neighbor_weight.reshape(-1)
+    neighbor_mask_flat = neighbor_mask.reshape(-1)
+    # Per window cell in ring order: its offset in the padded map from the agent's cell, and
+    # whether it lies in the crowd window.
+    ring_offset = np.empty(plane, dtype=np.int64)
+    ring_in_crowd = np.empty(plane, dtype=np.int64)
+    for p in range(plane):
+        window_row = ring_cell[p] // fov
+        window_col = ring_cell[p] - window_row * fov
+        ring_offset[p] = (window_row - half) * padded_width + window_col - half
+        ring_in_crowd[p] = (abs(window_row - half) <= crowd_half) & (
+            abs(window_col - half) <= crowd_half
+        )
+    # Agents found in the window (self included) in ring order, their ring positions, and the
+    # neighbours' sort keys (d2 << 32) | j, kept sorted: by distance, then the lower index.
+    found = np.empty(plane, dtype=np.int64)
+    found_at = np.empty(plane, dtype=np.int64)
+    keys = np.empty(plane, dtype=np.int64)
     for b in range(num_envs):
         env_base = b * padded_height * padded_width
-        row_start[:] = 0
         for i in range(num_agents):
-            row_start[positions[b, i, 0] + 1] += 1
-        for r in range(map_height):
-            row_start[r + 1] += row_start[r]
-            fill[r] = row_start[r]
-        for i in range(num_agents):
-            r = positions[b, i, 0]
-            by_row[fill[r]] = i
-            fill[r] += 1
-        for i in range(num_agents):
-            row = positions[b, i, 0]
-            col = positions[b, i, 1]
+            agent = b * num_agents + i
+            row = position_flat[_u(2 * agent)]
+            col = position_flat[_u(2 * agent + 1)]
             top = row - half  # map coordinates of the window's top-left cell
             left = col - half
-            obs_base = (b * num_agents + i) * NUM_CHANNELS * plane
+            obs_base = agent * NUM_CHANNELS * plane
+            first_word = obs_base // 4
+            for k in range(plane):
+                obs_words[_u(first_word + k)] = 0
             walls_out = obs_base + CHANNEL_OBSTACLES * plane
             if use_windows:
-                cell = row * map_width + col
-                first_word = walls_out // 4
+                source = ((b * cells_per_env) + row * map_width + col) * plane_words
+                walls_word = walls_out // 4
                 for k in range(plane_words):
-                    obs_words[first_word + k] = windows[b, cell, k]
+                    obs_words[_u(walls_word + k)] = window_words[_u(source + k)]
             else:
                 for wr in range(fov):
                     src = env_base + (top + wr + margin) * padded_width + left + margin
                     for wc in range(fov):
-                        obs_flat[walls_out + wr * fov + wc] = wall_flat[src + wc]
-            # Branch-free compaction of the agents whose column is inside the window (the write
-            # always happens, the count only grows for a hit): hits are unpredictable.
-            first = row_start[max(top, 0)]
-            last = row_start[min(top + fov, map_height)]
+                        obs_flat[_u(walls_out + wr * fov + wc)] = wall_flat[_u(src + wc)]
+            here = env_base + (row + margin) * padded_width + col + margin
+            # Branch-free compaction of the occupied window cells (the write always happens,
+            # the count only grows for a hit): hits are unpredictable.
             count = 0
-            for k in range(first, last):
-                j = by_row[k]
-                c = positions[b, j, 1]
-                found[count] = j
-                count += (c >= left) & (c < left + fov)
-            num_keys = 0
+            for p in range(plane):
+                j = occ_flat[_u(here + ring_offset[p])]
+                found[_u(count)] = j
+                found_at[_u(count)] = p
+                count += j >= 0
             crowd = 0
+            num_keys = 0
             for k in range(count):
-                j = found[k]
-                d_row = positions[b, j, 0] - row
-                d_col = positions[b, j, 1] - col
-                crowd += (abs(d_row) <= crowd_half) & (abs(d_col) <= crowd_half)
-                agent_cell = (d_row + half) * fov + d_col + half
-                obs_flat[obs_base + CHANNEL_AGENTS * plane + agent_cell] = 1
+                j = found[_u(k)]
+                p = _u(found_at[_u(k)])
+                crowd += ring_in_crowd[p]
+                obs_flat[_u(obs_base + CHANNEL_AGENTS * plane + ring_cell[p])] = 1
                 if j == i:
                     continue
-                goal_wr = _clamp(goals[b, j, 0] - top, 0, fov - 1)
-                goal_wc = _clamp(goals[b, j, 1] - left, 0, fov - 1)
+                goal_at = 2 * (b * num_agents + j)
+                goal_wr = min(max(goal_flat[_u(goal_at)] - top, 0), fov - 1)
+                goal_wc = min(max(goal_flat[_u(goal_at + 1)] - left, 0), fov - 1)
                 goal_cell = goal_wr * fov + goal_wc
-                obs_flat[obs_base + CHANNEL_NEIGHBOR_GOALS * plane + goal_cell] = 1
-                # Sort key (d2 << 32) | j orders by distance, then by the lower index.
-                keys[num_keys] = ((d_row * d_row + d_col * d_col) << 32) | j
+                obs_flat[_u(obs_base + CHANNEL_NEIGHBOR_GOALS * plane + goal_cell)] = 1
+                # Insertion: keys arrive by distance already, so only ties move (rarely far).
+                key = (ring_d2[p] << 32) | j
+                slot = num_keys
+                while slot > 0 and keys[_u(slot - 1)] > key:
+                    keys[_u(slot)] = keys[_u(slot - 1)]
+                    slot -= 1
+                keys[_u(slot)] = key
                 num_keys += 1
-            # Rank selection of the max_neighbors smallest keys: each key's rank is the number of
-            # smaller keys (keys are distinct). Branch-free compares, measured a little faster
-            # than an insertion sort, whose branches are unpredictable here.
-            for k in range(num_keys):
-                key = keys[k]
-                rank = 0
-                for other in range(num_keys):
-                    rank += keys[other] < key
-                if rank < max_neighbors:
-                    slot_key[rank] = key
-            kept = min(num_keys, max_neighbors)
+            kept = min(num_keys, n)
             if crowd_window > 0:
                 crowd_density[b, i] = crowd / crowd_free[b, row * map_width + col]
+            slots = agent * n
             for s in range(kept):
-                j = slot_key[s] & 0xFFFFFFFF
-                d_row = positions[b, j, 0] - row
-                d_col = positions[b, j, 1] - col
-                neighbor_index[b, i, s] = j
-                neighbor_offset[b, i, s, 0] = d_row
-                neighbor_offset[b, i, s, 1] = d_col
-                neighbor_mask[b, i, s] = True
-                neighbor_weight[b, i, s] = inverse_distance[d_row * d_row + d_col * d_col]
+                key = keys[_u(s)]
+                j = key & 0xFFFFFFFF
+                other = 2 * (b * num_agents + j)
+                index_flat[_u(slots + s)] = j
+                offset_flat[_u(2 * (slots + s))] = position_flat[_u(other)] - row
+                offset_flat[_u(2 * (slots + s) + 1)] = position_flat[_u(other + 1)] - col
+                neighbor_mask_flat[_u(slots + s)] = True
+                weight_flat[_u(slots + s)] = inverse_distance[_u(key >> 32)]
+            for s in range(kept, n):
+                index_flat[_u(slots + s)] = -1
+                offset_flat[_u(2 * (slots + s))] = 0
+                offset_flat[_u(2 * (slots + s) + 1)] = 0
+                neighbor_mask_flat[_u(slots + s)] = False
+                weight_flat[_u(slots + s)] = 0.0
 
-            goal_row = goals[b, i, 0]
-            goal_col = goals[b, i, 1]
+            goal_row = goal_flat[_u(2 * agent)]
+            goal_col = goal_flat[_u(2 * agent + 1)]
             goal_wr = goal_row - top
             goal_wc = goal_col - left
             if 0 <= goal_wr < fov and 0 <= goal_wc < fov:
-                obs_flat[obs_base + CHANNEL_GOAL * plane + goal_wr * fov + goal_wc] = 1
+                obs_flat[_u(obs_base + CHANNEL_GOAL * plane + goal_wr * fov + goal_wc)] = 1
             d_row = goal_row - row
             d_col = goal_col - col
+            vector = 3 * agent
             if d_row != 0 or d_col != 0:
                 magnitude = np.sqrt(d_row * d_row + d_col * d_col)
-                goal_vector[b, i, 0] = d_row / magnitude
-                goal_vector[b, i, 1] = d_col / magnitude
-                goal_vector[b, i, 2] = magnitude
+                goal_vector_flat[_u(vector)] = d_row / magnitude
+                goal_vector_flat[_u(vector + 1)] = d_col / magnitude
+                goal_vector_flat[_u(vector + 2)] = magnitude
+            else:
+                goal_vector_flat[_u(vector)] = 0.0
+                goal_vector_flat[_u(vector + 1)] = 0.0
+                goal_vector_flat[_u(vector + 2)] = 0.0
 
-            action_mask[b, i, 0] = True
+            masks = 5 * agent
+            mask_flat[_u(masks)] = True
             forbidden = reverse[prev_action[b, i]] if prev_action[b, i] > 0 else -1
-            here = env_base + (row + margin) * padded_width + col + margin
             for a in range(1, 5):
-                target = here + drow[a] * padded_width + dcol[a]
+                target = _u(here + drow[a] * padded_width + dcol[a])
                 # Branch-free: all three conditions are evaluated and combined.
-                action_mask[b, i, a] = (
+                mask_flat[_u(masks + a)] = (
                     (a != forbidden) & (wall_flat[target] == 0) & (occ_flat[target] < 0)
                 )
 
@@ -355,16 +399,18 @@ def observe_agents(
         crowd_free = np.ones((num_envs, 1), dtype=np.int32)
     elif not crowd_window_fits(crowd_window, fov):
         raise ValueError(f"crowd window {crowd_window} does not fit in the {fov}x{fov} view")
-    density = np.zeros((num_envs, num_agents) if crowd_window else (0, 0), dtype=np.float64)
+    density = np.empty((num_envs, num_agents) if crowd_window else (0, 0), dtype=np.float64)
     n = int(max_neighbors)
+    ring_cell, ring_d2 = ring_order(fov)
+    # Uninitialised on purpose: the kernel writes every element (saves a zero-fill pass).
     out = {
-        "observation": np.zeros((num_envs, num_agents, NUM_CHANNELS, fov, fov), dtype=np.uint8),
-        "goal_vector": np.zeros((num_envs, num_agents, 3), dtype=np.float32),
-        "action_mask": np.zeros((num_envs, num_agents, 5), dtype=np.bool_),
-        "neighbor_index": np.full((num_envs, num_agents, n), -1, dtype=np.int64),
-        "neighbor_offset": np.zeros((num_envs, num_agents, n, 2), dtype=np.int64),
-        "neighbor_weight": np.zeros((num_envs, num_agents, n), dtype=np.float32),
-        "neighbor_mask": np.zeros((num_envs, num_agents, n), dtype=np.bool_),
+        "observation": np.empty((num_envs, num_agents, NUM_CHANNELS, fov, fov), dtype=np.uint8),
+        "goal_vector": np.empty((num_envs, num_agents, 3), dtype=np.float32),
+        "action_mask": np.empty((num_envs, num_agents, 5), dtype=np.bool_),
+        "neighbor_index": np.empty((num_envs, num_agents, n), dtype=np.int64),
+        "neighbor_offset": np.empty((num_envs, num_agents, n, 2), dtype=np.int64),
+        "neighbor_weight": np.empty((num_envs, num_agents, n), dtype=np.float32),
+        "neighbor_mask": np.empty((num_envs, num_agents, n), dtype=np.bool_),
     }
     _observe_kernel(
         np.ascontiguousarray(walls), np.ascontiguousarray(occupancy), int(margin),
@@ -372,7 +418,7 @@ def observe_agents(
         np.ascontiguousarray(positions, dtype=np.int64),
         np.ascontiguousarray(goals, dtype=np.int64),
         np.ascontiguousarray(prev_action, dtype=np.int64), int(fov), n,
-        _DROW, _DCOL, REVERSE_ACTION,
+        _DROW, _DCOL, REVERSE_ACTION, ring_cell, ring_d2,
         out["observation"], out["goal_vector"], out["action_mask"], out["neighbor_index"],
         out["neighbor_offset"], out["neighbor_weight"], out["neighbor_mask"], density,
     )

@@ -106,37 +106,56 @@ class CrampEnv(EnvBase):
 
     # -- conversion ------------------------------------------------------------------------------
     def _to_tensordict(self, out: dict[str, Any], with_reward: bool) -> TensorDict:
+        """Wrap the simulator's arrays as the output TensorDict with as little work as possible.
+
+        Every array of ``out`` is freshly allocated by the simulator, so the tensors share its
+        memory (no copy); shapes are exactly the specs', so the TensorDicts are built with
+        ``TensorDict._new_unsafe`` (no per-key validation: that was a third of the wrapper's
+        time). The tests compare every key's shape and dtype with the specs (check_env_specs).
+        """
         b, a = self.world.num_envs, self.num_agents
         device = self.device
+        on_cpu = device is None or device.type == "cpu"
 
-        def tensor(array: np.ndarray) -> torch.Tensor:
+        def tensor(array: np.ndarray, *shape: int) -> torch.Tensor:
             # The simulator hands out fresh arrays, so sharing their memory is safe.
-            return torch.from_numpy(np.ascontiguousarray(array)).to(device)
+            value = torch.from_numpy(array if not shape else array.reshape(shape))
+            return value if on_cpu else value.to(device)
 
+        agents_batch = torch.Size([b, a])
         group: dict[str, Any] = {name: tensor(out[name]) for name in _PER_AGENT_ARRAYS}
         for name in _PER_AGENT_SCALARS:
-            group[name] = tensor(out[name]).reshape(b, a, 1)
-        group["reward_terms"] = TensorDict(
-            {name: tensor(out["reward_terms"][name]).reshape(b, a, 1) for name in REWARD_TERMS},
-            batch_size=[b, a],
-            device=device,
+            group[name] = tensor(out[name], b, a, 1)
+        terms = out["reward_terms"]
+        group["reward_terms"] = TensorDict._new_unsafe(
+            {name: tensor(terms[name], b, a, 1) for name in REWARD_TERMS},
+            batch_size=agents_batch, device=device,
         )
-        done = tensor(out["done"]).reshape(b, 1)
-        terminated = tensor(out["terminated"]).reshape(b, 1)
-        group["done"] = done.unsqueeze(1).expand(b, a, 1).clone()
-        group["terminated"] = terminated.unsqueeze(1).expand(b, a, 1).clone()
+        done_array = out["done"]
+        terminated_array = out["terminated"]
+        # The per-agent copies of the root flags, as fresh arrays (never views of the root's).
+        group["done"] = tensor(np.repeat(done_array, a).reshape(b, a, 1))
+        group["terminated"] = tensor(np.repeat(terminated_array, a).reshape(b, a, 1))
         if with_reward:
-            group["reward"] = tensor(out["reward"]).reshape(b, a, 1)
+            group["reward"] = tensor(out["reward"], b, a, 1)
         root = {
-            GROUP: TensorDict(group, batch_size=[b, a], device=device),
-            "done": done,
-            "terminated": terminated,
-            "truncated": tensor(out["truncated"]).reshape(b, 1),
-            "step_count": tensor(out["step_count"]).reshape(b, 1),
+            GROUP: TensorDict._new_unsafe(group, batch_size=agents_batch, device=device),
+            "done": tensor(done_array, b, 1),
+            "terminated": tensor(terminated_array, b, 1),
+            "truncated": tensor(out["truncated"], b, 1),
+            "step_count": tensor(out["step_count"], b, 1),
             "episode_collisions": tensor(out["episode_collisions"]),
-            "episode_moves": tensor(out["episode_moves"]).reshape(b, 1),
+            "episode_moves": tensor(out["episode_moves"], b, 1),
         }
-        return TensorDict(root, batch_size=self.batch_size, device=device)
+        return TensorDict._new_unsafe(root, batch_size=self.batch_size, device=device)
+
+    def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
+        """`EnvBase`'s post-step pass only reshapes rewards and fills in missing done keys;
+        `_to_tensordict` already emits every reward and done key in its spec shape, so that
+        pass is skipped unless TorchRL's optional type checks are on."""
+        if self.run_type_checks:
+            return super()._step_proc_data(next_tensordict_out)
+        return next_tensordict_out
 
     # -- EnvBase hooks ---------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDict:
