@@ -24,8 +24,8 @@ def _compose(*overrides: str):
 
 def test_every_group_exists() -> None:
     assert set(GROUPS) == {
-        "checkpoint", "collector", "env", "eval", "experiment", "expert", "logger", "loss",
-        "model", "optim",
+        "checkpoint", "collector", "curriculum", "env", "eval", "experiment", "expert", "logger",
+        "loss", "model", "optim",
     }
 
 

@@ -53,7 +53,11 @@ def main(raw: DictConfig) -> int:
     except CollectorWorkerError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(EXIT_WORKER)
-    sys.exit(status)
+    if status != 0:
+        sys.exit(status)
+    # A clean finish returns: under a Hydra multirun, sys.exit(0) would end the whole sweep
+    # (basic launcher) or leave a submitit job without its result file.
+    return status
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -84,7 +85,12 @@ def measure(model: str, args: argparse.Namespace) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m cramp.bench train", description=__doc__)
     parser.add_argument("--models", nargs="+", default=list(MODELS), choices=MODELS)
-    parser.add_argument("--collector", default="sync", choices=("sync", "async", "single"))
+    parser.add_argument(
+        "--collector", default="sync",
+        choices=("sync", "async", "single", "ray", "distributed"),
+        help="ray / distributed: a private local Ray instance / gloo ranks on 127.0.0.1 "
+        "(start-up is not timed; see docs/scaling.md)",
+    )
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--envs", type=int, default=8, help="envs per worker")
     parser.add_argument("--steps", type=int, default=32, help="steps per batch")
@@ -95,6 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--planner", default="odrmstar", choices=("odrmstar", "lacam"))
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=2)
+    # ``collector=ray workers=2`` (Hydra-style, as in ``python -m cramp.train``) == ``--collector``.
+    argv = [
+        f"--{a.replace('_', '-')}" if "=" in a and not a.startswith("-") else a
+        for a in (argv if argv is not None else sys.argv[1:])
+    ]
     args = parser.parse_args(argv)
 
     print(

@@ -3,7 +3,12 @@
 ``sync``: ``MultiSyncCollector`` (A2C: every batch holds all workers' envs, stacked);
 ``async``: ``MultiAsyncCollector`` (A3C flavour: each batch comes from whichever worker is
 ready, so the learner never waits for the slowest one); ``single``: one in-process
-``Collector`` (debugging, profiling, bit-exact resume).
+``Collector`` (debugging, profiling, bit-exact resume); ``ray`` (TorchRL ``RayCollector``,
+:mod:`cramp.training.ray_collection`) and ``distributed`` (TorchRL ``DistributedCollector`` over
+torch.distributed, :mod:`cramp.training.distributed_collection`) scale out to many machines
+(issue 7). The remote kinds end the collection policy with a
+:class:`~cramp.training.provenance.PolicyVersionTag`, so their frames carry the worker id and
+the policy version (docs/scaling.md).
 
 A collector worker that dies makes TorchRL raise within about a second; :func:`next_batch`
 turns that into :class:`CollectorWorkerError` naming the worker. A worker that hangs is caught
@@ -54,8 +59,11 @@ def build_collector(
 
     ``epoch`` enters the env seeds: a resumed run (epoch = iterations done) starts fresh
     episodes from new, reproducible instance streams instead of replaying the first ones.
+    For ``ray``/``distributed`` it is also the first policy version (iterations done).
     """
     col = cfg.collector
+    if col.kind in ("ray", "distributed"):
+        return _build_remote_collector(cfg, policy, epoch)
     common = dict(
         total_frames=-1,
         reset_at_each_iter=col.reset_each_batch,
@@ -83,6 +91,30 @@ def build_collector(
         )
     per_worker = col.envs_per_worker * col.steps_per_batch
     return MultiAsyncCollector(makers, policy, frames_per_batch=per_worker, **common)
+
+
+def _build_remote_collector(cfg: TrainConfig, policy: Callable, epoch: int):
+    from tensordict.nn import TensorDictSequential
+
+    from cramp.training.provenance import PolicyVersionTag
+
+    col = cfg.collector
+    tag = PolicyVersionTag(version=epoch)
+    tagged = TensorDictSequential(policy, tag)
+    makers = [
+        env_factory(
+            cfg.env, cfg.model, col.envs_per_worker, derive_seed(cfg.seed, "env", w, epoch),
+            cfg.expert,
+        )
+        for w in range(col.num_workers)
+    ]
+    if col.kind == "ray":
+        from cramp.training.ray_collection import build_ray_collector
+
+        return build_ray_collector(col, makers, tagged, tag, cfg.device)
+    from cramp.training.distributed_collection import build_distributed_collector
+
+    return build_distributed_collector(col, makers, tagged, tag, cfg.device)
 
 
 _FAILED = re.compile(r"worker (\d+) \(exit code (-?\d+)\)")

@@ -38,7 +38,10 @@ __all__ = [
     "loss_config_class",
 ]
 
-COLLECTOR_KINDS = ("sync", "async", "single")
+COLLECTOR_KINDS = ("sync", "async", "single", "ray", "distributed")
+COLLECTION_MODES = ("sync", "async")
+DIST_LAUNCHERS = ("local", "submitit")
+DIST_BACKENDS = ("gloo", "nccl")
 OPTIMIZERS = ("adam", "nadam")
 LR_SCHEDULES = ("constant", "linear", "cosine")
 EXPERT_PLANNERS = ("odrmstar", "lacam")
@@ -141,11 +144,37 @@ class CollectorConfig:
     steps_per_batch: int = 32
     timeout_s: float = 60.0
     reset_each_batch: bool = False
+    # collector=ray / collector=distributed (issue 7; docs/scaling.md). ``mode``: ``sync`` stacks
+    # one batch from every worker (A2C), ``async`` takes whichever worker is ready (A3C flavour).
+    mode: str = "sync"
+    # Ray: null starts a private local instance (loopback, no dashboard unless ray_dashboard);
+    # an address ("auto", "10.0.0.5:6379") joins an existing cluster. Resources per worker actor.
+    ray_address: str | None = None
+    ray_dashboard: bool = False
+    worker_num_cpus: float = 1.0
+    worker_num_gpus: float = 0.0
+    worker_memory_gb: float = 1.0
+    # torch.distributed: workers started as local processes (gloo on 127.0.0.1) or as SLURM jobs
+    # through submitit; dist_port 0 picks a free port.
+    dist_launcher: str = "local"
+    dist_backend: str = "gloo"
+    dist_port: int = 0
+    slurm_partition: str = ""
+    slurm_timeout_min: int = 60
+    slurm_cpus_per_task: int = 4
+    slurm_gpus_per_node: int = 0
 
     @property
     def frames_per_batch(self) -> int:
         workers = 1 if self.kind == "single" else self.num_workers
         return workers * self.envs_per_worker * self.steps_per_batch
+
+    @property
+    def one_worker_per_batch(self) -> bool:
+        """Each batch comes from a single worker (``async``, or ray/distributed in async mode)."""
+        return self.kind == "async" or (
+            self.kind in ("ray", "distributed") and self.mode == "async"
+        )
 
     def problems(self) -> list[str]:
         out = []
@@ -157,6 +186,29 @@ class CollectorConfig:
                 out.append(f"{name} must be an integer >= 1, got {value!r}")
         if not _is_number(self.timeout_s) or self.timeout_s <= 0:
             out.append(f"timeout_s must be > 0, got {self.timeout_s!r}")
+        out.extend(self._scale_out_problems())
+        return out
+
+    def _scale_out_problems(self) -> list[str]:
+        out = []
+        if self.mode not in COLLECTION_MODES:
+            out.append(f"mode must be one of {COLLECTION_MODES}, got {self.mode!r}")
+        if self.ray_address is not None and not self.ray_address:
+            out.append("ray_address must be null (start a local Ray) or a cluster address")
+        for name in ("worker_num_cpus", "worker_num_gpus", "worker_memory_gb"):
+            value = getattr(self, name)
+            if not _is_number(value) or value < 0:
+                out.append(f"{name} must be a number >= 0, got {value!r}")
+        if self.dist_launcher not in DIST_LAUNCHERS:
+            out.append(f"dist_launcher must be one of {DIST_LAUNCHERS}, got {self.dist_launcher!r}")
+        if self.dist_backend not in DIST_BACKENDS:
+            out.append(f"dist_backend must be one of {DIST_BACKENDS}, got {self.dist_backend!r}")
+        if not _is_int(self.dist_port) or not 0 <= self.dist_port <= 65534:
+            out.append(f"dist_port must be an integer in [0, 65534], got {self.dist_port!r}")
+        for name in ("slurm_timeout_min", "slurm_cpus_per_task", "slurm_gpus_per_node"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 0:
+                out.append(f"{name} must be an integer >= 0, got {value!r}")
         return out
 
 
@@ -289,6 +341,9 @@ class TrainConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    # The ``curriculum`` group (Paper III-G; conf/curriculum/, docs/sweeps.md): the fields of
+    # cramp.curriculum.CurriculumConfig plus ``per_batch_size``; null trains on env.size/density.
+    curriculum: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.loss is None:
@@ -439,6 +494,10 @@ def config_problems(cfg: TrainConfig) -> list[str]:
     for name in ("env", "model", "loss", "expert", "collector", "optim", "logger", "checkpoint",
                  "eval"):
         out.extend(_group_problems(getattr(cfg, name), name))
+    if cfg.curriculum is not None:
+        from cramp.training.curriculum_feedback import curriculum_problems
+
+        out.extend(curriculum_problems(cfg.curriculum, cfg.env.num_agents))
     if not _is_int(cfg.seed) or cfg.seed < 0:
         out.append(f"seed must be an integer >= 0, got {cfg.seed!r}")
     if not _is_int(cfg.total_frames) or cfg.total_frames < 0:
@@ -452,7 +511,7 @@ def config_problems(cfg: TrainConfig) -> list[str]:
     col = cfg.collector
     if _is_int(col.num_workers) and _is_int(col.envs_per_worker) and _is_int(col.steps_per_batch):
         sequences = (1 if col.kind == "single" else col.num_workers) * col.envs_per_worker
-        if col.kind == "async":
+        if col.one_worker_per_batch:
             sequences = col.envs_per_worker  # an async batch comes from one worker
         mb = cfg.optim.num_minibatches
         if _is_int(mb) and mb > sequences:

@@ -41,10 +41,14 @@ from cramp.training.collectors import (
     sequences,
 )
 from cramp.training.config import ConfigError, TrainConfig, flatten, to_plain_dict
+from cramp.training.curriculum_feedback import CurriculumFeedback
+from cramp.training.curriculum_feedback import csv_columns as curriculum_csv_columns
 from cramp.training.demonstrations import with_expert_override
-from cramp.training.environment import make_training_env
+from cramp.training.environment import CurriculumEnvConfig, make_training_env
 from cramp.training.metrics import MetricsWriter, batch_metrics, console_line, tensor_stats
 from cramp.training.objective import build_objective, total_loss
+from cramp.training.preemption import hand_over, requeue_signal
+from cramp.training.provenance import collection_metrics
 from cramp.training.rng import capture_rng_state, restore_rng_state, seed_everything
 from cramp.training.rollout import greedy_episodes
 
@@ -60,7 +64,10 @@ class StopFlag:
         self._previous: dict[int, Any] = {}
 
     def install(self) -> StopFlag:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        # Inside a submitit job its requeue signal also stops at the next boundary (with a
+        # checkpoint); preemption.hand_over then passes it on to submitit (docs/sweeps.md).
+        requeue = requeue_signal()
+        for sig in (signal.SIGINT, signal.SIGTERM, *([requeue] if requeue else [])):
             self._previous[sig] = signal.signal(sig, self._handle)
         return self
 
@@ -120,6 +127,8 @@ class Trainer:
         self.agent_steps = 0
         self.wall_s = 0.0
         self.last_checkpoint: Path | None = None
+        # Curriculum (Paper III-G), when the ``curriculum`` group is set; built in _setup.
+        self.curriculum: CurriculumFeedback | None = None
 
     # -- setup --------------------------------------------------------------------------------
     def _setup(self) -> dict[str, Any] | None:
@@ -135,6 +144,10 @@ class Trainer:
         self.optimizer = optim_cls(
             self.params, lr=cfg.optim.lr, weight_decay=cfg.optim.weight_decay
         )
+        if cfg.curriculum is not None:
+            self.curriculum = CurriculumFeedback.from_node(
+                cfg.curriculum, cfg.env.num_agents, self.run_dir
+            )
         loaded = ckpt.load_latest_valid(self.ckpt_dir) if cfg.resume else None
         if cfg.resume and loaded is None:
             warnings.warn(
@@ -164,6 +177,9 @@ class Trainer:
         self.frames = int(counters["frames"])
         self.agent_steps = int(counters["agent_steps"])
         self.wall_s = float(counters["wall_s"])
+        if self.curriculum is not None:
+            # Level, counters and boost buffer continue where the checkpoint left them.
+            self.curriculum.load_checkpoint_entry(payload["curriculum"])
         print(f"resumed from {loaded.path} (iteration {self.iteration}, frames {self.frames})")
 
     # -- checkpoints ----------------------------------------------------------------------------
@@ -182,6 +198,8 @@ class Trainer:
             },
             "rng": capture_rng_state(),
         }
+        if self.curriculum is not None:
+            payload["curriculum"] = self.curriculum.checkpoint_entry()
         self.last_checkpoint = ckpt.save(
             self.ckpt_dir, payload, frames=self.frames, keep_last=self.cfg.checkpoint.keep_last
         )
@@ -247,10 +265,17 @@ class Trainer:
                 eval_env_cfg, cfg.model, cfg.eval.num_instances, seed=0,
                 instances=held_out_instances(cfg),
             )
-        collector = build_collector(cfg, policy, epoch=self.iteration)
+        collector_cfg = cfg
+        if self.curriculum is not None:
+            # Workers start from the current (possibly restored) state, then follow the file.
+            spec = self.curriculum.env_spec(round=self.iteration)
+            collector_cfg = dataclasses.replace(cfg, env=CurriculumEnvConfig.wrap(cfg.env, spec))
+        collector = build_collector(collector_cfg, policy, epoch=self.iteration)
         writer = MetricsWriter(
             self.run_dir, cfg.logger.exp_name, cfg.logger.tensorboard, cfg.logger.csv,
-            hparams=flatten(to_plain_dict(cfg)), csv_columns=_csv_columns(),
+            hparams=flatten(to_plain_dict(cfg)), csv_columns=_csv_columns() + (
+                curriculum_csv_columns() if self.curriculum is not None else []
+            ),
             append=loaded_payload is not None,
         )
         if loaded_payload is not None:
@@ -286,6 +311,9 @@ class Trainer:
                 self.agent_steps += frames * cfg.env.num_agents
                 self.wall_s = start_wall + (t2 - start)
                 row.update(batch_metrics(batch))
+                if self.curriculum is not None:
+                    row.update(self.curriculum.after_batch(batch, round=self.iteration))
+                row.update(collection_metrics(batch))  # worker ids, policy staleness (issue 7)
                 row.update({
                     "iteration": self.iteration,
                     "frames": self.frames,
@@ -319,6 +347,7 @@ class Trainer:
             except (RuntimeError, ValueError, OSError) as err:
                 # After a worker died TorchRL has already torn the others down.
                 warnings.warn(f"collector shutdown: {err}", RuntimeWarning, stacklevel=2)
+        hand_over(stop.reason)  # submitit requeues the job now that the checkpoint is written
         return EXIT_OK
 
     def _stop_reason(self, stop: StopFlag, start: float) -> str | None:
