@@ -58,3 +58,21 @@ hydra:
       # fresh directory starts fresh). Command-line values win over these.
       seed: ${seed}
       resume: "true"
+
+# Offline imitation pretraining before RL (docs/training.md "Pretraining"): behaviour cloning
+# on expert demonstrations of the env's distribution, then DAgger rounds, within max_minutes;
+# RL fine-tuning with demonstrations (expert.p_demo) follows at finetune_lr.
+pretrain:
+  episodes: 3000
+  epochs: 3
+  dagger_rounds: 1000
+  dagger_episodes: 64
+  max_minutes: 13.0
+  batch_episodes: 64
+  lr: 0.002
+  finetune_lr: 3.0e-05
+  planner: odrmstar
+  time_limit: 5.0
+  dagger_time_limit: 1.0
+  dataset: null
+  only: false

@@ -78,8 +78,10 @@ def test_smoke_run_writes_checkpoints_and_events(tmp_path: Path) -> None:
     events = list((tmp_path / "tensorboard").rglob("events.out.tfevents.*"))
     assert events and any(e.stat().st_size > 0 for e in events)
     rows = (tmp_path / "metrics.csv").read_text().splitlines()
-    assert len(rows) == 4 and "loss/imitation" in rows[0] and "eval/success_rate" in rows[0]
-    assert "it     3" in out
+    # header, the pretraining rows (after cloning and after the one DAgger round), 3 iterations
+    assert len(rows) == 6 and "loss/imitation" in rows[0] and "eval/success_rate" in rows[0]
+    assert "pretrain/accuracy" in rows[0]
+    assert "pretrain round 1" in out and "it     3" in out
 
 
 @pytest.mark.slow

@@ -17,3 +17,11 @@ eval:
   every_iterations: 2
   num_instances: 4
   max_steps: 32
+pretrain:
+  episodes: 8
+  epochs: 1
+  dagger_rounds: 1
+  dagger_episodes: 2
+  batch_episodes: 4
+  planner: lacam
+  max_minutes: 0  # no deadline: the phase is exactly reproducible (resume test)

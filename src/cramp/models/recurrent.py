@@ -2,7 +2,7 @@
 
 TorchRL's ``LSTMModule`` is single-agent shaped: it folds every batch dim but the last (time)
 and cannot read nested agent keys, and its own primer has no agent dim
-(../shared/notes/torchrl-0.14-idioms.md, pitfall 1). ``GroupLSTM`` therefore runs the module on
+(a known TorchRL limitation for multi-agent groups). ``GroupLSTM`` therefore runs the module on
 the ``"agents"`` sub-tensordict, moving the agent dim out of the way of time in recurrent mode,
 and the primer is built here by hand with the agent dim and ``reset_key="_reset"``.
 """

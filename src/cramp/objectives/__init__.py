@@ -13,12 +13,15 @@ Interface (what the training pipeline uses)::
         terms = loss(seqs)
         total = sum(v for k, v in terms.items() if k.startswith("loss_"))
 
+Offline behaviour cloning on replayed expert episodes: ``ImitationLoss`` (imitation.py).
+
 Terms: loss_objective, loss_entropy, loss_critic, loss_valid, loss_blocking, loss_imitation;
 diagnostics: entropy, explained_variance, demonstration_share. Demonstration steps are marked
 by a root ``demonstration`` bool [*B, T, 1] and carry ``("agents","expert_action")`` int64.
 """
 
 from cramp.objectives.config import LOSS_PRESETS, VALUE_ESTIMATORS, LossConfig, loss_preset
+from cramp.objectives.imitation import IMITATION_TERMS, ImitationLoss
 from cramp.objectives.loss import DEMONSTRATION, EXPERT_ACTION, LOSS_TERMS, CrampLoss
 from cramp.objectives.value import (
     ADVANTAGE,
@@ -31,11 +34,13 @@ __all__ = [
     "ADVANTAGE",
     "DEMONSTRATION",
     "EXPERT_ACTION",
+    "IMITATION_TERMS",
     "LOSS_PRESETS",
     "LOSS_TERMS",
     "VALUE_ESTIMATORS",
     "VALUE_TARGET",
     "CrampLoss",
+    "ImitationLoss",
     "LossConfig",
     "compute_advantage",
     "loss_preset",

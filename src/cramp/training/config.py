@@ -31,6 +31,7 @@ __all__ = [
     "ExpertConfig",
     "LoggerConfig",
     "OptimConfig",
+    "PretrainConfig",
     "TrainConfig",
     "TrainEnvConfig",
     "build_config",
@@ -322,6 +323,66 @@ class EvalConfig:
 
 
 @dataclass
+class PretrainConfig:
+    """Offline imitation pretraining before RL (paper III-C offline; issue 8), in
+    :mod:`cramp.training.pretrain`.
+
+    ``episodes`` expert demonstrations (``planner``, ``time_limit`` per plan) on random
+    instances of ``env`` are generated (or read from the ``.npz`` cache ``dataset``; null =
+    ``<run dir>/demonstrations.npz``), replayed through the env and cloned for ``epochs``
+    epochs, minibatches of ``batch_episodes`` whole episodes at learning rate ``lr``. Then up to
+    ``dagger_rounds`` DAgger rounds: the greedy policy plays ``dagger_episodes`` fresh instances,
+    the expert labels every state it reached (``dagger_time_limit`` per plan), and one epoch
+    over all data follows. ``max_minutes`` bounds the phase (0 = no limit); ``only`` stops the
+    run after it (checkpointed). RL then continues at ``finetune_lr`` (null = ``optim.lr``).
+    ``episodes`` 0 disables the phase. Skipped on ``resume`` (it ran before the first
+    checkpoint).
+    """
+
+    episodes: int = 3000
+    epochs: int = 3
+    dagger_rounds: int = 1000
+    dagger_episodes: int = 64
+    max_minutes: float = 13.0
+    batch_episodes: int = 64
+    lr: float = 2e-3
+    finetune_lr: float | None = 3e-5
+    planner: str = "odrmstar"
+    time_limit: float = 5.0
+    dagger_time_limit: float = 1.0
+    dataset: str | None = None
+    only: bool = False
+
+    def problems(self) -> list[str]:
+        out = []
+        for name in ("episodes", "epochs", "dagger_rounds"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 0:
+                out.append(f"{name} must be an integer >= 0, got {value!r}")
+        for name in ("dagger_episodes", "batch_episodes"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                out.append(f"{name} must be an integer >= 1, got {value!r}")
+        if not _is_number(self.max_minutes) or self.max_minutes < 0:
+            out.append(f"max_minutes must be >= 0 (0 = no limit), got {self.max_minutes!r}")
+        for name in ("lr", "time_limit", "dagger_time_limit"):
+            value = getattr(self, name)
+            if not _is_number(value) or value <= 0:
+                out.append(f"{name} must be > 0, got {value!r}")
+        if self.finetune_lr is not None and (
+            not _is_number(self.finetune_lr) or self.finetune_lr <= 0
+        ):
+            out.append(f"finetune_lr must be null or > 0, got {self.finetune_lr!r}")
+        if self.planner not in EXPERT_PLANNERS:
+            out.append(f"planner must be one of {EXPERT_PLANNERS}, got {self.planner!r}")
+        if self.dataset is not None and not self.dataset:
+            out.append("dataset must be null or a path")
+        if self.only and self.episodes == 0:
+            out.append("only=true needs episodes > 0 (there would be nothing to train)")
+        return out
+
+
+@dataclass
 class TrainConfig:
     """The whole run. ``total_frames`` (env-steps; 0 = until interrupted) and ``max_minutes``
     (0 = no limit) stop it; ``resume`` continues from ``<run dir>/checkpoints/latest.pt``."""
@@ -341,6 +402,7 @@ class TrainConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     # The ``curriculum`` group (Paper III-G; conf/curriculum/, docs/sweeps.md): the fields of
     # cramp.curriculum.CurriculumConfig plus ``per_batch_size``; null trains on env.size/density.
     curriculum: dict[str, Any] | None = None
@@ -492,7 +554,7 @@ def config_problems(cfg: TrainConfig) -> list[str]:
     """Range and consistency problems of an already typed config (empty when valid)."""
     out: list[str] = []
     for name in ("env", "model", "loss", "expert", "collector", "optim", "logger", "checkpoint",
-                 "eval"):
+                 "eval", "pretrain"):
         out.extend(_group_problems(getattr(cfg, name), name))
     if cfg.curriculum is not None:
         from cramp.training.curriculum_feedback import curriculum_problems

@@ -85,15 +85,19 @@ class StopFlag:
 def learning_rate(cfg: TrainConfig, frames: int) -> float:
     """The schedule of ``optim.lr_schedule`` at ``frames`` collected env-steps."""
     opt = cfg.optim
+    base = opt.lr
+    if cfg.pretrain.episodes > 0 and cfg.pretrain.finetune_lr is not None:
+        # Fine-tuning a pretrained policy: a smaller step keeps RL from undoing the cloning.
+        base = cfg.pretrain.finetune_lr
     if opt.lr_schedule == "constant" or cfg.total_frames <= 0:
-        return opt.lr
+        return base
     progress = min(1.0, frames / cfg.total_frames)
     end = opt.lr_end_factor
     if opt.lr_schedule == "linear":
         factor = 1.0 - (1.0 - end) * progress
     else:
         factor = end + (1.0 - end) * 0.5 * (1.0 + math.cos(math.pi * progress))
-    return opt.lr * factor
+    return base * factor
 
 
 def held_out_instances(cfg: TrainConfig) -> list:
@@ -110,7 +114,8 @@ def held_out_instances(cfg: TrainConfig) -> list:
 
 def _comparable(tree: dict) -> dict:
     # Keys a resumed run may change freely (how long, how often, where logs go).
-    skip = {"resume", "total_frames", "max_minutes", "logger", "checkpoint", "eval"}
+    # pretrain: it runs before the first checkpoint, so a resumed run never repeats it.
+    skip = {"resume", "total_frames", "max_minutes", "logger", "checkpoint", "eval", "pretrain"}
     return {k: v for k, v in tree.items() if k not in skip}
 
 
@@ -251,6 +256,24 @@ class Trainer:
         out["optim/lr"] = lr
         return out
 
+    # -- offline pretraining -------------------------------------------------------------------
+    def _pretrain(self, writer: MetricsWriter, stop: StopFlag, start: float,
+                  start_wall: float) -> None:
+        """Imitation pretraining (:mod:`cramp.training.pretrain`) before the first RL batch."""
+        from cramp.training.pretrain import run_pretraining
+
+        def write_row(row: dict[str, float]) -> None:
+            self.wall_s = start_wall + (time.monotonic() - start)
+            row.update({"iteration": self.iteration, "frames": self.frames,
+                        "agent_steps": self.agent_steps, "wall_s": self.wall_s})
+            writer.write(row, int(row.get("pretrain/updates", 0)))
+
+        evaluate = self.evaluate if self.eval_env is not None else None
+        run_pretraining(self.cfg, self.modules, self.run_dir, evaluate, write_row,
+                        lambda: stop.reason is not None,
+                        seed=derive_seed(self.cfg.seed, "pretrain"))
+        self.wall_s = start_wall + (time.monotonic() - start)
+
     # -- the run --------------------------------------------------------------------------------
     def run(self) -> int:
         cfg = self.cfg
@@ -287,6 +310,13 @@ class Trainer:
         last_ckpt_time = time.monotonic()
         iterator = iter(collector)
         try:
+            if loaded_payload is None and cfg.pretrain.episodes > 0:
+                self._pretrain(writer, stop, start, start_wall)
+                if stop.reason is not None or cfg.pretrain.only:
+                    reason = stop.reason or "pretrain_only"
+                    self.save_checkpoint(reason)
+                    print(f"stopping ({reason}); checkpoint {self.last_checkpoint}")
+                    return EXIT_OK
             while True:
                 if cfg.collector.kind == "single" and cfg.collector.reset_each_batch:
                     collector.env.set_seed(derive_seed(cfg.seed, "batch", self.iteration))
@@ -375,6 +405,8 @@ def _csv_columns() -> list[str]:
         *(f"episode/{k}" for k in episode),
         *(f"reward/{k}" for k in (*REWARD_TERMS, "total")),
         "demo/share", "demo/expert_failures_total",
+        "pretrain/round", "pretrain/updates", "pretrain/seconds", "pretrain/loss_imitation",
+        "pretrain/loss_valid", "pretrain/loss_blocking", "pretrain/accuracy",
         *(f"eval/{k}" for k in evaluation),
     ]
 

@@ -1,0 +1,544 @@
+"""Offline imitation pretraining on a generated set of expert demonstrations (paper III-C;
+issue 8, "offline imitation pretraining ... then RL fine-tuning").
+
+Three steps, each a function:
+
+1. :func:`generate_demonstrations`: random instances of the training distribution, planned by
+   the expert (ODrM* for small teams, LaCAM for large ones) and turned into joint actions that
+   replay exactly (:func:`cramp.experts.demonstration`). Seeded; cached as ``.npz``
+   (:func:`save_demonstrations` / :func:`load_demonstrations`) so a large set is built once.
+2. :func:`replay_demonstrations`: every episode stepped through the training env, so the
+   policy is trained on exactly the observations, masks, neighbour graphs and blocking labels
+   it sees when acting, as whole sequences (the LSTM learns from real histories). Episodes of
+   similar length share a padded ``[E, T]`` batch.
+3. :func:`behaviour_cloning`: epochs of :class:`cramp.objectives.imitation.ImitationLoss`
+   (imitation CE, validity and blocking BCEs, value regression on the demonstration return).
+
+The training loop runs these before RL (``pretrain.episodes > 0``); ``pretrain.only=true``
+stops after them with a checkpoint that ``resume=true`` or ``cramp.solve(planner="policy")``
+can use.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import ExplorationType, set_exploration_type
+
+from cramp.models import ModelConfig, keys
+from cramp.objectives.imitation import RETURN, STEP_VALID, ImitationLoss
+from cramp.objectives.loss import EXPERT_ACTION
+from cramp.training.config import TrainEnvConfig
+from cramp.training.environment import make_training_env
+
+__all__ = [
+    "DemonstrationSet",
+    "behaviour_cloning",
+    "generate_demonstrations",
+    "load_demonstrations",
+    "obtain_demonstrations",
+    "replay_demonstrations",
+    "save_demonstrations",
+]
+
+FORMAT = "cramp-demonstrations/1"
+
+# Keys of the replayed steps the trunk and the imitation loss read (everything else the env
+# emits, e.g. positions and reward terms, is dropped to keep the dataset small).
+_STEP_KEYS = (
+    keys.IS_INIT,
+    keys.OBSERVATION,
+    keys.GOAL_VECTOR,
+    keys.ACTION_MASK,
+    keys.NEIGHBOR_INDEX,
+    keys.NEIGHBOR_OFFSET,
+    keys.NEIGHBOR_MASK,
+    keys.BLOCKING,
+)
+
+
+@dataclass
+class DemonstrationSet:
+    """Expert episodes on random instances, padded to a common length.
+
+    ``grids`` bool ``[E, H, W]``, ``starts``/``goals`` int64 ``[E, A, 2]``, ``actions`` int64
+    ``[E, S, A]`` (zero = stay after an episode's end), ``lengths`` int64 ``[E]``. ``meta``
+    records how the set was made (distribution, planner, collision system, seed, failures).
+    """
+
+    grids: np.ndarray
+    starts: np.ndarray
+    goals: np.ndarray
+    actions: np.ndarray
+    lengths: np.ndarray
+    meta: dict[str, Any]
+
+    def __len__(self) -> int:
+        return int(self.lengths.shape[0])
+
+    def head(self, count: int) -> DemonstrationSet:
+        """The first ``count`` episodes (a set generated with more covers a smaller request)."""
+        count = min(count, len(self))
+        longest = int(self.lengths[:count].max()) if count else 0
+        return DemonstrationSet(
+            self.grids[:count], self.starts[:count], self.goals[:count],
+            self.actions[:count, :longest], self.lengths[:count], dict(self.meta),
+        )
+
+
+def _meta(env_cfg: TrainEnvConfig, planner: str, seed: int, time_limit: float,
+          inflation: float) -> dict[str, Any]:
+    return {
+        "format": FORMAT,
+        "size": int(env_cfg.size),
+        "density": float(env_cfg.density),
+        "num_agents": int(env_cfg.num_agents),
+        "collision_system": str(env_cfg.collision_system),
+        "max_steps": int(env_cfg.max_steps),
+        "planner": str(planner),
+        "seed": int(seed),
+        "time_limit": float(time_limit),
+        "inflation": float(inflation),
+    }
+
+
+def generate_demonstrations(
+    env_cfg: TrainEnvConfig,
+    episodes: int,
+    planner: str,
+    seed: int,
+    time_limit: float = 5.0,
+    inflation: float = 2.0,
+) -> DemonstrationSet:
+    """``episodes`` expert episodes on fresh random instances of ``env_cfg``'s distribution.
+
+    Instances come from ``default_rng(seed)``. An expert failure, an unreplayable plan or a
+    plan longer than ``env_cfg.max_steps`` (a training episode would cut it) is skipped and
+    counted in ``meta["failures"]``; generation gives up after ``3 * episodes + 10`` attempts.
+    """
+    from cramp.experts import demonstration
+    from cramp.instances import random_instance
+
+    if episodes < 1:
+        raise ValueError(f"generate_demonstrations: episodes must be >= 1, got {episodes}")
+    rng = np.random.default_rng(seed)
+    options = {"inflation": inflation} if planner == "odrmstar" else {}
+    kept: list[tuple[Any, np.ndarray]] = []
+    failures = attempts = 0
+    while len(kept) < episodes:
+        if attempts >= 3 * episodes + 10:
+            raise RuntimeError(
+                f"generate_demonstrations: planner {planner!r} produced only {len(kept)} of "
+                f"{episodes} usable demonstrations in {attempts} attempts on "
+                f"{env_cfg.size}x{env_cfg.size}, {env_cfg.num_agents} agents, "
+                f"density {env_cfg.density}"
+            )
+        attempts += 1
+        instance = random_instance(env_cfg.size, env_cfg.density, env_cfg.num_agents, rng)
+        demo = demonstration(instance, planner=planner, collision_system=env_cfg.collision_system,
+                             time_limit=time_limit, **options)
+        if not demo.ok or not 0 < demo.num_steps <= env_cfg.max_steps:
+            failures += 1
+            continue
+        kept.append((instance, demo.actions))
+    longest = max(a.shape[0] for _, a in kept)
+    num_agents = env_cfg.num_agents
+    actions = np.zeros((episodes, longest, num_agents), dtype=np.int64)
+    for e, (_, acts) in enumerate(kept):
+        actions[e, : acts.shape[0]] = acts
+    meta = _meta(env_cfg, planner, seed, time_limit, inflation)
+    meta["failures"] = failures
+    return DemonstrationSet(
+        grids=np.stack([np.asarray(i.grid, dtype=bool) for i, _ in kept]),
+        starts=np.stack([np.asarray(i.starts, dtype=np.int64) for i, _ in kept]),
+        goals=np.stack([np.asarray(i.goals, dtype=np.int64) for i, _ in kept]),
+        actions=actions,
+        lengths=np.asarray([a.shape[0] for _, a in kept], dtype=np.int64),
+        meta=meta,
+    )
+
+
+def save_demonstrations(data: DemonstrationSet, path: str | Path) -> Path:
+    """Write ``data`` to ``path`` (``.npz``) atomically: temp file, fsync, rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as handle:
+        np.savez_compressed(
+            handle, grids=data.grids, starts=data.starts, goals=data.goals,
+            actions=data.actions, lengths=data.lengths, meta=np.asarray(json.dumps(data.meta)),
+        )
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def load_demonstrations(path: str | Path) -> DemonstrationSet:
+    """Read a set written by :func:`save_demonstrations` (no pickles are loaded)."""
+    path = Path(path)
+    with np.load(path, allow_pickle=False) as npz:
+        missing = [k for k in ("grids", "starts", "goals", "actions", "lengths", "meta")
+                   if k not in npz.files]
+        if missing:
+            raise ValueError(f"{path}: not a cramp demonstration set (missing {missing})")
+        meta = json.loads(str(npz["meta"]))
+        if meta.get("format") != FORMAT:
+            raise ValueError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+        return DemonstrationSet(
+            npz["grids"].astype(bool), npz["starts"].astype(np.int64),
+            npz["goals"].astype(np.int64), npz["actions"].astype(np.int64),
+            npz["lengths"].astype(np.int64), meta,
+        )
+
+
+def obtain_demonstrations(
+    env_cfg: TrainEnvConfig,
+    episodes: int,
+    planner: str,
+    seed: int,
+    time_limit: float,
+    inflation: float,
+    cache: str | Path | None,
+) -> tuple[DemonstrationSet, str]:
+    """The set from ``cache`` when it was made the same way with at least ``episodes``
+    episodes, else a freshly generated one (written to ``cache`` when given).
+
+    Returns ``(set, "cache" | "generated")``. A cache made differently raises ``ValueError``
+    naming the differing fields rather than being overwritten.
+    """
+    wanted = _meta(env_cfg, planner, seed, time_limit, inflation)
+    if cache is not None and Path(cache).is_file():
+        data = load_demonstrations(cache)
+        differing = sorted(k for k, v in wanted.items() if data.meta.get(k) != v)
+        if differing:
+            detail = ", ".join(f"{k}: {data.meta.get(k)!r} vs {wanted[k]!r}" for k in differing)
+            raise ValueError(
+                f"pretrain.dataset {cache} was generated with other settings ({detail}); "
+                "point pretrain.dataset elsewhere or delete the file"
+            )
+        if len(data) >= episodes:
+            return data.head(episodes), "cache"
+    data = generate_demonstrations(env_cfg, episodes, planner, seed, time_limit, inflation)
+    if cache is not None:
+        save_demonstrations(data, cache)
+    return data, "generated"
+
+
+def _instances(data: DemonstrationSet, index: Sequence[int]) -> list[Any]:
+    from cramp.instances import Instance
+
+    return [Instance(data.grids[e], data.starts[e], data.goals[e]) for e in index]
+
+
+def _discounted_returns(rewards: torch.Tensor, valid: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``G_t = r_t + gamma G_{t+1}`` along dim 1 of ``[E, T, A, 1]``, zero after the end."""
+    out = torch.zeros_like(rewards)
+    running = torch.zeros_like(rewards[:, 0])
+    for t in range(rewards.shape[1] - 1, -1, -1):
+        running = torch.where(valid[:, t, None, None], rewards[:, t] + gamma * running, 0.0)
+        out[:, t] = running
+    return out
+
+
+@torch.no_grad()
+def replay_demonstrations(
+    data: DemonstrationSet,
+    env_cfg: TrainEnvConfig,
+    model_cfg: ModelConfig,
+    batch_episodes: int,
+    gamma: float,
+) -> list[TensorDictBase]:
+    """Step every episode through the training env; ``[E, T]`` batches of whole episodes.
+
+    Episodes are sorted by length and cut into groups of ``batch_episodes``, so padding stays
+    small. Each batch holds the policy inputs of every step, ``("agents","expert_action")``,
+    the discounted return per agent (``("agents","return")``) and root ``step_valid``. A replay
+    that does not end with every agent on its goal at the recorded length raises
+    ``RuntimeError`` (the demonstration and the env disagree).
+    """
+    order = np.argsort(data.lengths, kind="stable")
+    batches = []
+    for start in range(0, len(order), batch_episodes):
+        index = order[start : start + batch_episodes]
+        lengths = data.lengths[index]
+        horizon = int(lengths.max())
+        rules = dataclasses.replace(env_cfg, max_steps=horizon + 1)
+        env = make_training_env(rules, model_cfg, len(index), seed=0,
+                                instances=_instances(data, index))
+        td = env.reset()
+        actions = torch.as_tensor(data.actions[index, :horizon])
+        steps, rewards, ended = [], [], []
+        for t in range(horizon):
+            td.set(keys.ACTION, actions[:, t])
+            stepped, td = env.step_and_maybe_reset(td)
+            steps.append(stepped.select(*_STEP_KEYS, keys.ACTION))
+            rewards.append(stepped.get(("next", *keys.agent_key("reward"))))
+            ended.append(stepped.get(("next", "terminated")).reshape(-1))
+        env.close()
+        batch = torch.stack(steps, dim=1)  # [E, T]
+        valid = torch.arange(horizon)[None, :] < torch.as_tensor(lengths)[:, None]  # [E, T]
+        terminated = torch.stack(ended, dim=1)
+        last = torch.as_tensor(lengths - 1)
+        reached = terminated[torch.arange(len(index)), last]
+        if not bool(reached.all()):
+            bad = [int(index[i]) for i in torch.flatnonzero(~reached).tolist()]
+            raise RuntimeError(f"replay_demonstrations: episodes {bad[:5]} do not end on goal")
+        batch.rename_key_(keys.ACTION, EXPERT_ACTION)
+        batch.set(STEP_VALID, valid.unsqueeze(-1))
+        batch.set(RETURN, _discounted_returns(torch.stack(rewards, dim=1), valid, gamma))
+        batches.append(batch)
+    return batches
+
+
+def _with_initial_state(batch: TensorDictBase, model_cfg: ModelConfig) -> TensorDictBase:
+    # The LSTM reads its state at t = 0 of every sequence (and resets at is_init); each
+    # replayed sequence starts an episode, so a zero state is the collector's state too.
+    episodes, horizon, agents = batch.get(EXPERT_ACTION).shape
+    zeros = torch.zeros(episodes, horizon, agents, model_cfg.lstm_layers, model_cfg.lstm_hidden)
+    out = batch.clone(recurse=False)
+    out.set(keys.STATE_H, zeros)
+    out.set(keys.STATE_C, zeros.clone())
+    return out
+
+
+def behaviour_cloning(
+    loss: ImitationLoss,
+    optimizer: torch.optim.Optimizer,
+    batches: Sequence[TensorDictBase],
+    model_cfg: ModelConfig,
+    epochs: int,
+    max_grad_norm: float,
+    deadline: float | None,
+    should_stop: Callable[[], bool],
+    log: Callable[[dict[str, float]], None],
+    seed: int,
+) -> dict[str, float]:
+    """Up to ``epochs`` shuffled passes over ``batches``; stops early at ``deadline``
+    (``time.monotonic()``) or when ``should_stop()``. ``log`` receives one row per epoch.
+    Returns the counters ``updates`` and ``epochs`` (fractional when cut short)."""
+    generator = torch.Generator().manual_seed(seed)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    updates = 0
+    done_epochs = 0.0
+    for epoch in range(epochs):
+        sums: dict[str, float] = {}
+        seen = 0
+        order = torch.randperm(len(batches), generator=generator).tolist()
+        for position, i in enumerate(order):
+            if should_stop() or (deadline is not None and time.monotonic() >= deadline):
+                done_epochs = epoch + position / len(order)
+                if seen:
+                    log({"epoch": done_epochs, **{k: v / seen for k, v in sums.items()}})
+                return {"updates": updates, "epochs": done_epochs}
+            terms = loss(_with_initial_state(batches[i], model_cfg))
+            total = sum(v for k, v in terms.items() if k.startswith("loss_"))
+            optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(params, max_grad_norm, error_if_nonfinite=True)
+            optimizer.step()
+            updates += 1
+            seen += 1
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            sums["total"] = sums.get("total", 0.0) + float(total.detach())
+        done_epochs = epoch + 1.0
+        log({"epoch": done_epochs, **{k: v / max(seen, 1) for k, v in sums.items()}})
+    return {"updates": updates, "epochs": done_epochs}
+
+
+
+def _expert_first_actions(
+    instances: Sequence[Any], positions: np.ndarray, planner: str, collision_system: str,
+    time_limit: float, inflation: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The expert's next joint action from each env's current configuration (``[B, A]``) and
+    whether the expert answered (``[B]``; a failure or time-out leaves the row unlabelled)."""
+    from cramp.experts import demonstration
+    from cramp.instances import Instance
+
+    options = {"inflation": inflation} if planner == "odrmstar" else {}
+    labels = np.zeros(positions.shape[:2], dtype=np.int64)
+    answered = np.zeros(positions.shape[0], dtype=bool)
+    for b, instance in enumerate(instances):
+        here = positions[b]
+        if np.array_equal(here, np.asarray(instance.goals)):
+            answered[b] = True  # everyone on goal: staying is the expert's action
+            continue
+        demo = demonstration(Instance(instance.grid, here, instance.goals), planner=planner,
+                             collision_system=collision_system, time_limit=time_limit,
+                             **options)
+        if demo.ok and demo.num_steps > 0:
+            labels[b] = demo.actions[0]
+            answered[b] = True
+    return labels, answered
+
+
+@torch.no_grad()
+def collect_corrections(
+    greedy_policy: Callable[[TensorDictBase], TensorDictBase],
+    env_cfg: TrainEnvConfig,
+    model_cfg: ModelConfig,
+    num_episodes: int,
+    seed: int,
+    planner: str,
+    time_limit: float,
+    inflation: float,
+) -> TensorDictBase:
+    """One DAgger round (Ross et al. 2011): the greedy policy plays ``num_episodes`` fresh
+    random instances (at most ``env_cfg.max_steps`` steps); at every step the expert plans from
+    the configuration the policy reached and its next joint action becomes the label.
+
+    Behaviour cloning alone only ever sees the expert's own states; the states a slightly wrong
+    policy drifts into (agents face to face, a follower that stopped) are where greedy episodes
+    fail, and these rounds label exactly those. Returns an ``[E, T]`` batch like
+    :func:`replay_demonstrations` (``step_valid`` marks steps before each episode's end that the
+    expert answered; no ``("agents","return")``).
+    """
+    from cramp.instances import random_instance
+
+    rng = np.random.default_rng(seed)
+    instances = [random_instance(env_cfg.size, env_cfg.density, env_cfg.num_agents, rng)
+                 for _ in range(num_episodes)]
+    env = make_training_env(env_cfg, model_cfg, num_episodes, seed=0, instances=instances)
+    td = env.reset()
+    live = np.ones(num_episodes, dtype=bool)
+    steps, labels, valid = [], [], []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(env_cfg.max_steps):
+            positions = td.get(keys.agent_key("position")).cpu().numpy()
+            label, answered = _expert_first_actions(
+                instances, positions, planner, env_cfg.collision_system, time_limit, inflation
+            )
+            td = greedy_policy(td)
+            stepped, td = env.step_and_maybe_reset(td)
+            steps.append(stepped.select(*_STEP_KEYS))
+            labels.append(torch.as_tensor(label))
+            valid.append(torch.as_tensor(live & answered))
+            done = stepped.get(("next", "done")).reshape(-1).cpu().numpy()
+            live &= ~done
+            if not live.any():
+                break
+    env.close()
+    batch = torch.stack(steps, dim=1)
+    batch.set(EXPERT_ACTION, torch.stack(labels, dim=1))
+    batch.set(STEP_VALID, torch.stack(valid, dim=1).unsqueeze(-1))
+    return batch
+
+
+def _split_by_length(batch: TensorDictBase, size: int) -> list[TensorDictBase]:
+    """``[E, T]`` episodes regrouped by length into ``[size, T_i]`` batches, each cut after its
+    longest episode's last labelled step (solved episodes are short, failed ones run to the
+    cap: padding them all to the cap would multiply the update cost)."""
+    valid = batch.get(STEP_VALID).squeeze(-1)  # [E, T]
+    steps = torch.arange(valid.shape[1]).expand_as(valid)
+    ends = torch.where(valid, steps + 1, torch.zeros_like(steps)).amax(dim=1)  # [E]
+    order = torch.argsort(ends, stable=True)
+    out = []
+    for chunk in order.split(size):
+        horizon = int(ends[chunk].max())
+        if horizon > 0:
+            out.append(batch[chunk, :horizon].clone())
+    return out
+
+
+@dataclass
+class PhaseReport:
+    """What :func:`run_pretraining` did: ``stopped`` is True when ``should_stop`` cut it."""
+
+    episodes: int
+    source: str
+    updates: int
+    rounds: int
+    seconds: float
+    stopped: bool
+
+
+def run_pretraining(
+    cfg: Any,
+    modules: Any,
+    run_dir: Path,
+    evaluate: Callable[[], dict[str, float]] | None,
+    write_row: Callable[[dict[str, float]], None],
+    should_stop: Callable[[], bool],
+    seed: int,
+) -> PhaseReport:
+    """The whole offline phase of ``cfg.pretrain`` (a :class:`TrainConfig`) on ``modules``.
+
+    Behaviour cloning on the (cached) demonstration set, then DAgger rounds until
+    ``pretrain.dagger_rounds`` or ``pretrain.max_minutes``. After the cloning epochs and every
+    round, ``write_row`` gets a metrics row (``pretrain/*`` and, with ``evaluate``, the
+    held-out ``eval/*``). Parameters are updated in place (a collector sharing them sees them).
+    """
+    pre = cfg.pretrain
+    began = time.monotonic()
+    deadline = began + pre.max_minutes * 60 if pre.max_minutes else None
+    cache = Path(pre.dataset) if pre.dataset else Path(run_dir) / "demonstrations.npz"
+    data, source = obtain_demonstrations(
+        cfg.env, pre.episodes, pre.planner, seed, pre.time_limit, cfg.expert.inflation, cache
+    )
+    batches = list(replay_demonstrations(data, cfg.env, cfg.model, pre.batch_episodes,
+                                         cfg.loss.gamma))
+    print(f"pretrain: {len(data)} demonstrations ({source}: {cache}), "
+          f"{len(batches)} batches, {time.monotonic() - began:.1f} s", flush=True)
+    # The critic is left to RL: demonstration returns (~+20 at the team reward) would give a
+    # squared error that swamps the imitation gradient through the shared trunk.
+    loss_cfg = dataclasses.replace(cfg.loss, critic_coeff=0.0)
+    loss = ImitationLoss(modules, loss_cfg, masked_greedy=cfg.model.greedy_valid_only)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=pre.lr)
+    updates = rounds = 0
+    last: dict[str, float] = {}
+
+    def keep(row: dict[str, float]) -> None:
+        last.clear()
+        last.update(row)
+
+    def report(stage: str) -> None:
+        row = {f"pretrain/{k}": v for k, v in last.items() if k != "epoch"}
+        row.update({"pretrain/round": float(rounds), "pretrain/updates": float(updates),
+                    "pretrain/seconds": time.monotonic() - began})
+        if evaluate is not None:
+            row.update(evaluate())
+        write_row(row)
+        print(f"pretrain {stage}: updates {updates} | imitation "
+              f"{row.get('pretrain/loss_imitation', float('nan')):.3f} | accuracy "
+              f"{row.get('pretrain/accuracy', float('nan')):.3f} | eval "
+              f"{row.get('eval/success_rate', float('nan')):.2f} | "
+              f"{time.monotonic() - began:.0f} s", flush=True)
+
+    def out_of_time() -> bool:
+        return should_stop() or (deadline is not None and time.monotonic() >= deadline)
+
+    done = behaviour_cloning(loss, optimizer, batches, cfg.model, pre.epochs,
+                             cfg.optim.max_grad_norm, deadline, should_stop, keep, seed)
+    updates += int(done["updates"])
+    report("cloning")
+    while rounds < pre.dagger_rounds and not out_of_time():
+        corrections = collect_corrections(
+            modules.greedy_policy, cfg.env, cfg.model, pre.dagger_episodes,
+            seed + 1 + rounds, pre.planner, pre.dagger_time_limit, cfg.expert.inflation,
+        )
+        batches.extend(_split_by_length(corrections, max(1, pre.batch_episodes // 2)))
+        rounds += 1
+        if deadline is not None:
+            # Anneal towards the end of the budget: late rounds add few new states, and a full
+            # step on them makes the greedy policy swing from round to round.
+            left = max(0.0, (deadline - time.monotonic()) / (pre.max_minutes * 60))
+            for group in optimizer.param_groups:
+                group["lr"] = pre.lr * (0.25 + 0.75 * left)
+        done = behaviour_cloning(loss, optimizer, batches, cfg.model, 1, cfg.optim.max_grad_norm,
+                                 deadline, should_stop, keep, seed + rounds)
+        updates += int(done["updates"])
+        report(f"round {rounds}")
+    return PhaseReport(len(data), source, updates, rounds, time.monotonic() - began,
+                       should_stop())
