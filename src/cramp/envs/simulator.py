@@ -264,14 +264,7 @@ class GridWorld:
         out = self._observe()
         self.density = self.current_density
         on_goal = (self.positions == self.goals).all(axis=-1)
-        out["on_goal"] = on_goal
-        out["blocking"] = self._label_blocking(on_goal, mask)
-        out["step_count"] = self.step_count.copy()
-        out["episode_collisions"] = self.episode_collisions.copy()
-        out["episode_moves"] = self.episode_moves.copy()
-        out["terminated"] = self.terminated.copy()
-        out["truncated"] = self.truncated.copy()
-        out["done"] = self.terminated | self.truncated
+        self._add_episode_fields(out, on_goal, mask)
         zeros = np.zeros((self.num_envs, self.num_agents), dtype=np.float32)
         out["reward_terms"] = {name: zeros.copy() for name in REWARD_TERMS}
         out["reward"] = zeros.copy()
@@ -338,14 +331,7 @@ class GridWorld:
         )
         self.density = after
         self.truncated = (self.step_count >= self.config.max_steps) & ~self.terminated
-        out["on_goal"] = on_goal
-        out["blocking"] = self._label_blocking(on_goal, None)
-        out["step_count"] = self.step_count.copy()
-        out["episode_collisions"] = self.episode_collisions.copy()
-        out["episode_moves"] = self.episode_moves.copy()
-        out["terminated"] = self.terminated.copy()
-        out["truncated"] = self.truncated.copy()
-        out["done"] = self.terminated | self.truncated
+        self._add_episode_fields(out, on_goal, None)
         out["reward_terms"] = {name: terms[k] for k, name in enumerate(REWARD_TERMS)}
         out["reward"] = total
         out["collisions"] = collisions
@@ -372,6 +358,20 @@ class GridWorld:
         out["position"] = self.positions.copy()
         out["goal"] = self.goals.copy()
         return out
+
+    def _add_episode_fields(
+        self, out: dict[str, object], on_goal: np.ndarray, mask: np.ndarray | None
+    ) -> None:
+        """The fields reset and step share: goal flags, blocking labels, counters and flags
+        (fresh copies: TorchRL keeps every output)."""
+        out["on_goal"] = on_goal
+        out["blocking"] = self._label_blocking(on_goal, mask)
+        out["step_count"] = self.step_count.copy()
+        out["episode_collisions"] = self.episode_collisions.copy()
+        out["episode_moves"] = self.episode_moves.copy()
+        out["terminated"] = self.terminated.copy()
+        out["truncated"] = self.truncated.copy()
+        out["done"] = self.terminated | self.truncated
 
     def _label_blocking(self, on_goal: np.ndarray, envs: np.ndarray | None) -> np.ndarray:
         """Blocking labels of the current state (Paper III-B); ``envs`` (bool ``[B]``) limits
