@@ -66,3 +66,24 @@ def test_registered_with_cramp_solve(checkpoint: Path) -> None:
     np.testing.assert_array_equal(sol.paths, direct.paths)
     assert sol.success == direct.success
     assert sol.info["collisions_agent"] == direct.info["collisions_agent"]
+
+
+def test_evaluation_provider_falls_back_past_a_corrupt_latest(tmp_path: Path) -> None:
+    """`python -m cramp.evaluate checkpoint=<run dir>` loads like resume does: a truncated
+    newest checkpoint is skipped for the previous valid one, never unpickled blindly."""
+    from cramp.evaluation.checkpoint_policy import load_checkpoint_provider
+
+    cfg = TrainConfig(model=TINY)
+    modules = build_policy(TINY, 4)
+    payload = {"config_yaml": yaml.safe_dump(to_plain_dict(cfg)),
+               "model": modules.network.state_dict()}
+    folder = tmp_path / "run" / "checkpoints"
+    ckpt.save(folder, payload, frames=0, keep_last=3)
+    newest = ckpt.save(folder, payload, frames=64, keep_last=3)
+    newest.write_bytes(newest.read_bytes()[:100])  # truncate the newest (latest.pt links to it)
+    with pytest.warns(RuntimeWarning, match="skipping checkpoint"):
+        provider = load_checkpoint_provider(tmp_path / "run")
+    policy, transforms = provider.build(4)
+    assert policy is not None and transforms is not None
+    with pytest.raises(ckpt.CheckpointError):
+        load_checkpoint_provider(tmp_path / "empty")

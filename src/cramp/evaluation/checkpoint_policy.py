@@ -11,7 +11,6 @@ fields (step cap, collision system) are the suite's.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -24,35 +23,22 @@ __all__ = ["load_checkpoint_provider"]
 def load_checkpoint_provider(
     path: str | os.PathLike[str], device: str | torch.device = "cpu", name: str = "policy"
 ) -> PolicyProvider:
-    """Load ``path`` (a checkpoint file, or a run / checkpoint folder: its ``latest.pt``).
+    """Load ``path`` (a checkpoint file, or a run / checkpoint folder: its newest valid
+    checkpoint, falling back past a corrupt ``latest.pt`` as training's resume does).
 
-    Raises `cramp.training.checkpoint.CheckpointError` naming the file for a corrupt or
-    foreign file, and ``ValueError`` when the stored config cannot be rebuilt.
+    Resolution and loading are `cramp.training.policy_planner.load_policy`'s, shared with
+    ``cramp.solve(planner="policy")``. Raises `cramp.training.checkpoint.CheckpointError`
+    naming the file for a missing, corrupt or foreign checkpoint, and ``ValueError`` (a
+    ``ConfigError``) when the stored config cannot be rebuilt.
     """
-    import yaml
+    from cramp.models import policy_transforms
+    from cramp.training.policy_planner import load_policy
 
-    from cramp.models import build_policy, policy_transforms
-    from cramp.training import checkpoint as ckpt
-    from cramp.training.config import ConfigError, build_config
-
-    target = Path(path)
-    if target.is_dir():
-        for candidate in (target / ckpt.LATEST_NAME, target / "checkpoints" / ckpt.LATEST_NAME):
-            if candidate.is_file():
-                target = candidate
-                break
-        else:
-            raise FileNotFoundError(f"checkpoint folder {os.fspath(path)!r} has no latest.pt")
-    payload = ckpt.load(target)
-    try:
-        cfg = build_config(yaml.safe_load(payload["config_yaml"]))
-    except (ConfigError, KeyError) as error:
-        raise ValueError(f"{target}: the stored training config is unusable: {error}") from error
-    state = payload["model"]
+    # The network does not depend on the agent count; one agent is enough to read the config.
+    cfg, _ = load_policy(path, 1)
 
     def build(num_agents: int) -> tuple[Any, Any]:
-        modules = build_policy(cfg.model, num_agents)
-        modules.network.load_state_dict(state)
+        _, modules = load_policy(path, num_agents)
         modules.network.to(device).eval()
         return modules.greedy_policy, policy_transforms(cfg.model, num_agents)
 
