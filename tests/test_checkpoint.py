@@ -166,3 +166,16 @@ def test_rng_round_trip_all_streams(tmp_path: Path) -> None:
     assert loaded is not None
     restore_rng_state(loaded.payload["rng"])
     assert (random.random(), np.random.rand(), torch.rand(1).item()) == expected  # noqa: NPY002
+
+
+def test_any_garbage_is_a_checkpoint_error(tmp_path: Path) -> None:
+    """Random bytes make torch's readers fail in many ways (IndexError, KeyError, ...): every
+    one must surface as CheckpointError so the fallback to an older checkpoint works."""
+    good = ckpt.save(tmp_path, _payload(1.0), frames=10, keep_last=1)
+    size = len(good.read_bytes())
+    rng = np.random.default_rng(0)
+    bad = tmp_path / "bad.pt"
+    for _ in range(200):
+        bad.write_bytes(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
+        with pytest.raises(ckpt.CheckpointError, match="bad.pt"):
+            ckpt.load(bad)

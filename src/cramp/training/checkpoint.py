@@ -24,7 +24,6 @@ import pickle
 import re
 import tempfile
 import warnings
-import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -197,7 +196,10 @@ def load(path: Path) -> dict[str, Any]:
         raise CheckpointError(
             f"{path}: refused to unpickle (not a weights-only checkpoint): {err}".split("\n")[0]
         ) from err
-    except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile) as err:
+    except Exception as err:
+        # Damaged bytes fail wherever the zip reader or the weights-only unpickler happens to
+        # trip (RuntimeError, EOFError, BadZipFile, but also IndexError, KeyError, ...): every
+        # such failure means "unreadable", so load_latest_valid can fall back past it.
         msg = str(err).split("\n")[0]
         raise CheckpointError(f"{path}: unreadable (truncated or corrupt): {msg}") from err
     if not isinstance(body, dict) or body.get("format") != FORMAT:
