@@ -76,3 +76,16 @@ pretrain:
   dagger_time_limit: 1.0
   dataset: null
   only: false
+  ema_decay: 0.995
+  critic_coeff: 0.5
+  critic_warmup_iterations: 50
+  # Several instance distributions at once: a list of {size, density, num_agents} mappings,
+  # each optionally with planner, episodes, max_steps (defaults: the keys above, env.max_steps).
+  # One demonstration cache per component in the directory `dataset` (null: the run dir);
+  # DAgger round r plays component r mod K. Empty: train on `env` alone.
+  mixture: []
+  # Model weights to start from on a fresh run (checkpoint file or run dir; same model config).
+  init_from: null
+  # >0: a DAgger round trains on its new batches plus a seeded sample of older ones, this many
+  # in all (0: one epoch over every batch so far, slower with every round).
+  round_batches: 0

@@ -126,3 +126,296 @@ def test_split_by_length_trims_padding():
     assert [tuple(p.batch_size) for p in parts] == [(2, 3), (2, 10)]
     assert sum(int(p.get(STEP_VALID).sum()) for p in parts) == 22
     assert parts[0].get("x")[:, 0].tolist() == [10, 30]  # episodes 1 and 3, the short ones
+
+
+def test_weight_average_tracks_applies_and_restores():
+    net = torch.nn.Linear(3, 2)
+    average = P.WeightAverage(net, decay=0.9)
+    start = [p.detach().clone() for p in net.parameters()]
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(1.0)
+    average.update()  # warm-up decay (1 + 1) / (10 + 1): the average moves 9/11 of the way
+    trained = [p.detach().clone() for p in net.parameters()]
+    for a, s in zip(average.average, start, strict=True):
+        assert torch.allclose(a, s + 9.0 / 11.0)
+    with average.applied():
+        for p, a in zip(net.parameters(), average.average, strict=True):
+            assert torch.equal(p, a)
+    for p, t in zip(net.parameters(), trained, strict=True):
+        assert torch.equal(p, t)  # the trained weights are back after the block
+    average.commit()
+    for p, a in zip(net.parameters(), average.average, strict=True):
+        assert torch.equal(p, a)
+    with pytest.raises(ValueError, match="decay"):
+        P.WeightAverage(net, decay=1.0)
+
+
+def test_detached_critic_leaves_the_trunk_to_imitation(demos):
+    torch.manual_seed(0)
+    batch = P._with_initial_state(
+        P.replay_demonstrations(demos, ENV, TINY, batch_episodes=6, gamma=0.95)[0], TINY)
+    modules = build_policy(TINY, ENV.num_agents)
+    loss = ImitationLoss(modules, LossConfig(critic_coeff=1.0), masked_greedy=True,
+                         detach_critic=True)
+    terms = loss(batch)
+    assert float(terms["loss_critic"]) > 0
+    terms["loss_critic"].backward()
+    assert all(p.grad is None or not p.grad.any() for p in modules.trunk.parameters())
+    assert any(p.grad is not None and p.grad.any() for p in modules.value_head.parameters())
+    modules.network.zero_grad(set_to_none=True)
+    attached = ImitationLoss(modules, LossConfig(critic_coeff=1.0), masked_greedy=True)
+    attached(batch)["loss_critic"].backward()
+    assert any(p.grad is not None and p.grad.any() for p in modules.trunk.parameters())
+
+
+def test_pretrain_config_checks_the_new_keys():
+    with pytest.raises(ConfigError) as err:
+        build_config({"pretrain": {"ema_decay": 1.5, "critic_coeff": -1,
+                                   "critic_warmup_iterations": -2}})
+    text = str(err.value)
+    for key in ("pretrain.ema_decay", "pretrain.critic_coeff", "pretrain.critic_warmup_iterations"):
+        assert key in text
+
+
+# -- mixtures, init_from, round_batches ---------------------------------------------------------
+
+def _tiny_train_config(**pretrain):
+    from cramp.training.config import to_plain_dict
+
+    return build_config({
+        "model": to_plain_dict(TINY),
+        "env": {"size": 8, "density": 0.1, "num_agents": 3, "max_steps": 20},
+        "eval": {"every_iterations": 0},
+        "pretrain": {"episodes": 4, "epochs": 1, "dagger_rounds": 0, "dagger_episodes": 2,
+                     "batch_episodes": 2, "planner": "lacam", "max_minutes": 0,
+                     "time_limit": 2.0, "dagger_time_limit": 1.0, "ema_decay": 0.0, **pretrain},
+    })
+
+
+TWO_TEAMS = [{"size": 8, "density": 0.1, "num_agents": 2},
+             {"size": 8, "density": 0.2, "num_agents": 4, "max_steps": 16}]
+
+
+def test_mixture_config_reports_every_component_problem():
+    ok = {"size": 8, "density": 0.1, "num_agents": 2}
+    with pytest.raises(ConfigError) as err:
+        build_config({"pretrain": {"mixture": [
+            ok,
+            {"size": 8, "num_agents": 2},
+            {"size": 8, "density": 1.5, "num_agents": 2, "planner": "astar", "episodes": 0,
+             "colour": "red"},
+            {"size": 8, "density": 0.1, "num_agents": 40},
+            dict(ok),
+            {"size": 8, "density": 0.3, "num_agents": 2, "max_steps": 0},
+        ]}})
+    text = str(err.value)
+    for expected in ("pretrain.mixture[1].density is required",
+                     "pretrain.mixture[2].density must be in [0, 1)",
+                     "pretrain.mixture[2].planner",
+                     "pretrain.mixture[2].episodes",
+                     "pretrain.mixture[2].colour: unknown key",
+                     "pretrain.mixture[3].num_agents (40) does not fit",
+                     "pretrain.mixture[4] repeats mixture[0]",
+                     "pretrain.mixture[5].max_steps must be an integer >= 1"):
+        assert expected in text, expected
+    assert "mixture[0]" not in text.replace("repeats mixture[0]", "")
+    # A problem of env itself is reported once, under env, not again for every component.
+    with pytest.raises(ConfigError) as err:
+        build_config({"env": {"fov": 0}, "pretrain": {"mixture": [ok]}})
+    assert "env.fov" in str(err.value) and "mixture[0]" not in str(err.value)
+    cfg = build_config({"pretrain": {"mixture": [ok]}})
+    assert cfg.pretrain.mixture[0].env_config(cfg.env).num_agents == 2
+    assert cfg.pretrain.mixture[0].name("odrmstar") == "8x8-d0.1-a2-odrmstar"
+
+
+def test_mixture_override_composes_through_hydra():
+    from hydra import compose, initialize_config_dir
+
+    from cramp.train import config_dir
+
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        raw = compose(config_name="config", overrides=[
+            "pretrain.mixture=[{size:20,density:0.1,num_agents:8},"
+            "{size:20,density:0.3,num_agents:8,planner:lacam,episodes:5}]",
+            "pretrain.round_batches=50", "pretrain.init_from=runs/bc10",
+        ])
+    cfg = build_config(raw)
+    first, second = cfg.pretrain.mixture
+    assert (first.size, first.density, first.num_agents, first.planner) == (20, 0.1, 8, None)
+    assert (second.density, second.planner, second.episodes) == (0.3, "lacam", 5)
+    assert cfg.pretrain.round_batches == 50 and cfg.pretrain.init_from == "runs/bc10"
+    assert build_config(_compose_default()).pretrain.mixture == []
+
+
+def _compose_default():
+    from hydra import compose, initialize_config_dir
+
+    from cramp.train import config_dir
+
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        return compose(config_name="config")
+
+
+def test_mixture_trains_on_both_team_sizes_and_cycles_dagger(tmp_path, monkeypatch):
+    cfg = _tiny_train_config(mixture=TWO_TEAMS, dagger_rounds=3)
+    # Built for env.num_agents = 3: the greedy module must also play 2- and 4-agent envs.
+    modules = build_policy(cfg.model, cfg.env.num_agents)
+    played, cloned = [], []
+    collect, clone = P.collect_corrections, P.behaviour_cloning
+
+    def record_collect(policy, env_cfg, model_cfg, episodes, seed, planner, *args):
+        played.append((env_cfg.num_agents, env_cfg.density, env_cfg.max_steps, planner))
+        batch = collect(policy, env_cfg, model_cfg, episodes, seed, planner, *args)
+        assert batch.get(EXPERT_ACTION).shape[-1] == env_cfg.num_agents
+        return batch
+
+    def record_clone(loss, optimizer, batches, *args, **kwargs):
+        cloned.append(sorted({b.get(EXPERT_ACTION).shape[-1] for b in batches}))
+        return clone(loss, optimizer, batches, *args, **kwargs)
+
+    monkeypatch.setattr(P, "collect_corrections", record_collect)
+    monkeypatch.setattr(P, "behaviour_cloning", record_clone)
+    rows: list[dict] = []
+    report = P.run_pretraining(cfg, modules, tmp_path, None, rows.append, lambda: False, seed=5)
+    assert played == [(2, 0.1, 20, "lacam"), (4, 0.2, 16, "lacam"), (2, 0.1, 20, "lacam")]
+    assert cloned[0] == [2, 4]  # the cloning epoch trains on batches of both team sizes
+    assert report.episodes == 8 and report.rounds == 3 and report.source == "generated"
+    assert report.updates > 0 and rows[-1]["pretrain/updates"] == report.updates
+    caches = sorted(p.name for p in tmp_path.glob("demonstrations-*.npz"))
+    assert caches == ["demonstrations-8x8-d0.1-a2-lacam.npz",
+                      "demonstrations-8x8-d0.2-a4-lacam.npz"]
+    first = P.load_demonstrations(tmp_path / caches[0])
+    second = P.load_demonstrations(tmp_path / caches[1])
+    assert first.meta["seed"] != second.meta["seed"]  # one seed per component
+    assert second.meta["max_steps"] == 16 and second.starts.shape[1] == 4
+
+
+def test_mixture_caches_are_reused(tmp_path, monkeypatch):
+    cfg = _tiny_train_config(mixture=TWO_TEAMS, dataset=str(tmp_path / "demos"))
+    modules = build_policy(cfg.model, cfg.env.num_agents)
+    first = P.run_pretraining(cfg, modules, tmp_path / "a", None, lambda row: None,
+                              lambda: False, seed=5)
+    files = sorted((tmp_path / "demos").glob("*.npz"))
+    assert first.source == "generated" and len(files) == 2
+    stamps = [f.stat().st_mtime_ns for f in files]
+
+    def no_generation(*args, **kwargs):
+        raise AssertionError("the cached sets should have been used")
+
+    monkeypatch.setattr(P, "generate_demonstrations", no_generation)
+    again = P.run_pretraining(cfg, modules, tmp_path / "b", None, lambda row: None,
+                              lambda: False, seed=5)
+    assert again.source == "cache" and again.episodes == first.episodes
+    assert [f.stat().st_mtime_ns for f in files] == stamps
+    (tmp_path / "file.npz").write_bytes(b"")
+    with pytest.raises(ValueError, match="directory"):
+        P.pretrain_components(_tiny_train_config(mixture=TWO_TEAMS,
+                                                 dataset=str(tmp_path / "file.npz")),
+                              tmp_path, seed=5)
+
+
+def test_no_mixture_keeps_the_single_cache_and_seed(tmp_path):
+    cfg = _tiny_train_config()
+    (only,) = P.pretrain_components(cfg, tmp_path, seed=11)
+    assert only.env == cfg.env and only.seed == 11 and only.planner == "lacam"
+    assert only.cache == tmp_path / "demonstrations.npz" and only.episodes == 4
+
+
+def test_round_batches_selection():
+    batches = list(range(10))  # stand-ins: the selection only indexes
+    rng = np.random.default_rng(0)
+    assert P._round_batches(batches, 3, 0, rng) is batches
+    assert P._round_batches(batches, 3, 10, rng) is batches
+    picked = P._round_batches(batches, 3, 6, rng)
+    assert len(picked) == 6 and picked[-3:] == [7, 8, 9]
+    assert len(set(picked)) == 6 and all(i < 7 for i in picked[:3])
+    assert P._round_batches(batches, 3, 2, rng) == [7, 8, 9]  # the new ones always train
+    again = P._round_batches(batches, 3, 6, np.random.default_rng(0))
+    assert again == picked
+
+
+def test_round_batches_caps_updates_per_round(tmp_path, monkeypatch):
+    cfg = _tiny_train_config(episodes=8, dagger_rounds=2, round_batches=3)
+    modules = build_policy(cfg.model, cfg.env.num_agents)
+    sizes: list[int] = []
+    clone = P.behaviour_cloning
+
+    def record_clone(loss, optimizer, batches, *args, **kwargs):
+        sizes.append(len(batches))
+        return clone(loss, optimizer, batches, *args, **kwargs)
+
+    monkeypatch.setattr(P, "behaviour_cloning", record_clone)
+    rows: list[dict] = []
+    P.run_pretraining(cfg, modules, tmp_path, None, rows.append, lambda: False, seed=5)
+    updates = [row["pretrain/updates"] for row in rows]
+    assert sizes == [4, 3, 3]  # 4 cloning batches; then each round 3 of its 6 and 8
+    assert [b - a for a, b in zip(updates, updates[1:], strict=False)] == [3, 3]
+
+
+def _trainer(tmp_path, name, **overrides):
+    from cramp.training.config import to_plain_dict
+    from cramp.training.loop import Trainer
+
+    model = {**to_plain_dict(TINY), **overrides.pop("model", {})}
+    cfg = build_config({"model": model, "pretrain": overrides})
+    return Trainer(cfg, tmp_path / name)
+
+
+def test_init_from_loads_the_weights_only(tmp_path, capsys):
+    from cramp.training.export import export_policy
+
+    source = _trainer(tmp_path, "source")
+    source._setup()
+    with torch.no_grad():
+        for param in source.modules.network.parameters():
+            param.add_(torch.randn_like(param))
+    source.save_checkpoint("test")
+    wanted = {k: v.clone() for k, v in source.modules.network.state_dict().items()}
+
+    fresh = _trainer(tmp_path, "fresh", init_from=str(tmp_path / "source"))
+    fresh._setup()
+    assert "pretrain.init_from: loaded model weights from" in capsys.readouterr().out
+    got = fresh.modules.network.state_dict()
+    assert all(torch.equal(got[k], v) for k, v in wanted.items())
+    # The loss module trains the same tensors, and the optimizer starts fresh.
+    loss_state = fresh.loss.state_dict()
+    common = [k for k in wanted if k in loss_state]
+    assert common and all(torch.equal(loss_state[k], wanted[k]) for k in common)
+    assert not fresh.optimizer.state
+
+    exported = export_policy(tmp_path / "source", tmp_path / "policy.pt", dtype="float16")
+    half = _trainer(tmp_path, "half", init_from=str(exported))
+    half._setup()
+    got = half.modules.network.state_dict()
+    assert all(torch.equal(got[k], v.half().to(v.dtype)) if v.is_floating_point()
+               else torch.equal(got[k], v) for k, v in wanted.items())
+
+
+def test_init_from_refuses_another_model_and_is_skipped_on_resume(tmp_path):
+    source = _trainer(tmp_path, "source")
+    source._setup()
+    source.save_checkpoint("test")
+    other = _trainer(tmp_path, "other", init_from=str(tmp_path / "source"),
+                     model={"lstm_hidden": 16})
+    with pytest.raises(ConfigError, match="model.lstm_hidden=32") as err:
+        other._setup()
+    assert "model.lstm_hidden=16" in str(err.value)
+    with pytest.raises(Exception, match="no such checkpoint"):
+        _trainer(tmp_path, "missing", init_from=str(tmp_path / "nowhere.pt"))._setup()
+    # resume: the run's own checkpoint wins; init_from is not even opened.
+    from cramp.training.config import to_plain_dict
+    from cramp.training.loop import Trainer
+
+    resumed = Trainer(build_config({"model": to_plain_dict(TINY), "resume": True,
+                                    "pretrain": {"init_from": str(tmp_path / "nowhere.pt")}}),
+                      tmp_path / "source")
+    assert resumed._setup() is not None
+
+
+def test_pretrain_config_checks_mixture_extras():
+    with pytest.raises(ConfigError) as err:
+        build_config({"pretrain": {"round_batches": -1, "init_from": "", "mixture": "20x20"}})
+    text = str(err.value)
+    for key in ("pretrain.round_batches", "pretrain.init_from", "pretrain.mixture"):
+        assert key in text

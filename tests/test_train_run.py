@@ -82,6 +82,30 @@ def test_smoke_run_writes_checkpoints_and_events(tmp_path: Path) -> None:
     assert len(rows) == 6 and "loss/imitation" in rows[0] and "eval/success_rate" in rows[0]
     assert "pretrain/accuracy" in rows[0]
     assert "pretrain round 1" in out and "it     3" in out
+    header = rows[0].split(",")
+    critic_only = [row.split(",")[header.index("optim/critic_only")] for row in rows[3:]]
+    assert [float(v) for v in critic_only] == [1.0, 0.0, 0.0]  # pretrain.critic_warmup=1
+
+
+def test_critic_warmup_keeps_only_value_head_gradients(tmp_path: Path) -> None:
+    from cramp.training.config import build_config
+    from cramp.training.loop import Trainer
+
+    cfg = build_config({"model": {"conv_channels": [4, 8], "feature_dim": 16, "lstm_hidden": 16,
+                                  "gnn_dims": [8], "head_hidden": [16]},
+                        "pretrain": {"critic_warmup_iterations": 2}})
+    trainer = Trainer(cfg, tmp_path)
+    trainer._setup()
+    assert trainer.critic_warming_up()
+    for param in trainer.params:
+        param.grad = torch.ones_like(param)
+    trainer._keep_critic_gradients_only()
+    critic = {id(p) for p in trainer.modules.value_head.parameters()}
+    assert critic and all((p.grad is not None) == (id(p) in critic) for p in trainer.params)
+    trainer.iteration = 2
+    assert not trainer.critic_warming_up()
+    no_pretraining = Trainer(build_config({"pretrain": {"episodes": 0}}), tmp_path / "b")
+    assert not no_pretraining.critic_warming_up()
 
 
 @pytest.mark.slow

@@ -3,7 +3,8 @@
 # planner=[lacam,greedy] render=2 out=eval/quick
 suite: table1            # table1 | large | ablation | movingai | random | pogema_random
 planner: policy          # one of policy, lacam, odrmstar, stay, random, greedy, or a list
-checkpoint: null         # planner=policy: a checkpoint file or a run folder (its latest.pt)
+checkpoint: null         # planner=policy: a checkpoint file or a run folder (its latest.pt);
+                         # null: the policy shipped in the package (cramp-default.pt)
 limit: null              # the first N instances of every set (quick look)
 workers: 1               # processes for the centralised planners
 time_limit: 10.0         # seconds per instance for lacam / odrmstar

@@ -25,3 +25,4 @@ pretrain:
   batch_episodes: 4
   planner: lacam
   max_minutes: 0  # no deadline: the phase is exactly reproducible (resume test)
+  critic_warmup_iterations: 1  # the first RL iteration trains the critic only, the rest all

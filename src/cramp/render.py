@@ -6,8 +6,8 @@ Keys (Hydra-style ``key=value`` overrides; lists as ``[a,b]``):
 * the instance, one of: ``set=<PICO set name or .npz> index=<k>`` (default
   ``set=8_agents_20_size_0.1_density index=0``), or ``map=<.map> scen=<.scen> agents=<N>``;
 * ``planner=lacam`` or ``planner=[lacam,greedy]`` (up to four panels): ``lacam``,
-  ``odrmstar``, ``policy`` (with ``checkpoint=``), or the baselines ``stay``, ``random``,
-  ``greedy``;
+  ``odrmstar``, ``policy`` (``checkpoint=``, default the shipped policy), or the baselines
+  ``stay``, ``random``, ``greedy``;
 * ``max_steps`` (default: the PRIMAL cap for the map size), ``collision_system=priority``,
   ``time_limit=10``, ``cell=24`` (pixels per cell), ``out=render`` (writes ``<out>.gif`` and
   ``<out>.svg``), ``format=both|gif|svg``, ``seed=0``, ``device=cpu``.
@@ -109,9 +109,9 @@ def render(options: dict[str, Any]) -> list[str]:
             if planner == "policy":
                 from cramp.evaluation.checkpoint_policy import load_checkpoint_provider
 
-                if not options["checkpoint"]:
-                    raise ValueError("planner=policy needs checkpoint=<file or run folder>")
-                provider = load_checkpoint_provider(options["checkpoint"], options["device"])
+                # No checkpoint: the policy that ships with the package (cramp.pretrained).
+                provider = load_checkpoint_provider(options["checkpoint"] or None,
+                                                    options["device"])
             else:
                 provider = baseline_provider(str(planner), seed=int(options["seed"]))
             record = run_policy_on_set(provider, instance_set, device=options["device"])[0]

@@ -21,6 +21,8 @@ class EvaluationConfig:
 
     suite: str = "table1"
     planners: Sequence[str] = ("policy",)
+    # planner=policy: a checkpoint file or run folder; None is the policy shipped in the
+    # package (cramp.pretrained.default_policy_path).
     checkpoint: str | None = None
     limit: int | None = None
     workers: int = 1
@@ -43,8 +45,9 @@ class EvaluationConfig:
             out.append("planner: give at least one planner")
         if len(set(self.planners)) != len(self.planners):
             out.append(f"planner: {list(self.planners)} names a planner twice")
-        if "policy" in self.planners and not self.checkpoint:
-            out.append("planner=policy needs checkpoint=<file or run folder>")
+        if isinstance(self.checkpoint, str) and not self.checkpoint.strip():
+            out.append("checkpoint is empty; give a file or run folder, or null for the "
+                       "shipped policy")
         if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
             out.append(f"workers must be an integer >= 1, got {self.workers!r}")
         if not isinstance(self.time_limit, (int, float)) or not self.time_limit > 0:

@@ -4,8 +4,9 @@ Files under the output folder:
 
 * ``episodes.jsonl`` / ``episodes.csv``: one record per (planner, instance) (`EpisodeRecord`).
 * ``summary.csv``: one row per (set, planner): `aggregate` over successes and over all, plus
-  the set's wall time.
-* ``table.md``: the paper's layout where there is one (Table I for ``table1``, Table II for
+  the set's wall time; ``policy`` rows also name the ``checkpoint`` file that was run.
+* ``table.md``: the checkpoint of ``planner=policy`` (the shipped default when none was
+  given), the paper's layout where there is one (Table I for ``table1``, Table II for
   ``ablation``, the published POGEMA methods for ``pogema_random``) and the per-set table.
 * ``pogema_comparison.csv`` (``pogema_random`` only): each measured instance beside the
   published LaCAM, SCRIMP, DCC and MAMBA results on the same map and agent count.
@@ -44,19 +45,27 @@ __all__ = ["PLANNERS", "EvaluationConfig", "EvaluationResult", "evaluate", "writ
 
 @dataclass
 class EvaluationResult:
-    """Records of every planner on every set, and the wall time of each (set, planner)."""
+    """Records of every planner on every set, and the wall time of each (set, planner).
+
+    ``checkpoint`` is the file ``planner=policy`` ran: ``config.checkpoint`` resolved (a run
+    folder's newest valid checkpoint; the shipped policy's file where ``config.checkpoint`` is
+    None). None when no policy was evaluated.
+    """
 
     config: EvaluationConfig
     sets: list[InstanceSet]
     records: list[EpisodeRecord]
     wall_s: dict[tuple[str, str], float]
+    checkpoint: str | None = None
 
 
-def _provider(name: str, config: EvaluationConfig) -> PolicyProvider | None:
+def _provider(
+    name: str, config: EvaluationConfig, checkpoint: str | None
+) -> PolicyProvider | None:
     if name == "policy":
         from cramp.evaluation.checkpoint_policy import load_checkpoint_provider
 
-        return load_checkpoint_provider(config.checkpoint, device=config.device)
+        return load_checkpoint_provider(checkpoint, device=config.device)
     if name in BASELINE_POLICIES:
         return baseline_provider(name, seed=config.seed)
     return None
@@ -68,6 +77,13 @@ def evaluate(config: EvaluationConfig) -> EvaluationResult:
     problems = config.problems()
     if problems:
         raise ValueError("invalid evaluation config:\n  - " + "\n  - ".join(problems))
+    checkpoint = None
+    if "policy" in config.planners:
+        from cramp.training.policy_planner import resolve_checkpoint
+
+        # Resolved once to a file (a run folder's newest step file), so every set runs the same
+        # weights even while a training run keeps saving, and the outputs can name that file.
+        checkpoint = str(resolve_checkpoint(config.checkpoint))
     sets = build_suite(
         config.suite,
         limit=config.limit,
@@ -75,7 +91,7 @@ def evaluate(config: EvaluationConfig) -> EvaluationResult:
         collision_system=config.collision_system,
         options=config.suite_options,
     )
-    providers = {name: _provider(name, config) for name in config.planners}
+    providers = {name: _provider(name, config, checkpoint) for name in config.planners}
     records: list[EpisodeRecord] = []
     wall: dict[tuple[str, str], float] = {}
     uses_pool = any(name in CENTRALISED_PLANNERS for name in config.planners)
@@ -85,7 +101,7 @@ def evaluate(config: EvaluationConfig) -> EvaluationResult:
     finally:
         if pool is not None:
             pool.terminate()
-    return EvaluationResult(config, sets, records, wall)
+    return EvaluationResult(config, sets, records, wall, checkpoint)
 
 
 def _run_sets(
@@ -138,6 +154,7 @@ def _summary_rows(result: EvaluationResult) -> list[dict[str, Any]]:
                 "collision_system": instance_set.collision_system,
                 **aggregate(found),
                 "wall_s": result.wall_s[(instance_set.name, planner)],
+                **({"checkpoint": result.checkpoint} if planner == "policy" else {}),
             })
     return rows
 
@@ -148,6 +165,9 @@ def _markdown(result: EvaluationResult, rows: list[dict[str, Any]], out: Path) -
     parts = [f"# Evaluation: suite `{config.suite}`, planners {', '.join(planners)}", ""]
     if config.limit is not None:
         parts += [f"Quick look: the first {config.limit} instances of every set.", ""]
+    if result.checkpoint is not None:
+        origin = "the shipped default policy" if config.checkpoint is None else "checkpoint"
+        parts += [f"Policy: {origin} `{result.checkpoint}`.", ""]
     if config.suite == "table1":
         measured = {(r["planner"], r["num_agents"], r["density"]): r for r in rows}
         parts += ["## Paper Table I layout", "", tables.table1_markdown(measured, planners)]

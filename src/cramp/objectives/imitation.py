@@ -47,8 +47,14 @@ class ImitationLoss(LossModule):
     masks) action equals the expert's: the quantity that decides greedy success.
     """
 
-    def __init__(self, modules: CrampModules, loss_cfg: LossConfig, masked_greedy: bool) -> None:
+    def __init__(self, modules: CrampModules, loss_cfg: LossConfig, masked_greedy: bool,
+                 detach_critic: bool = False) -> None:
         super().__init__()
+        # detach_critic: the value head regresses on a detached embedding. Demonstration
+        # returns (~+20 at the team reward) give a squared error that would otherwise swamp the
+        # imitation gradient in the shared trunk; detached, the critic is fitted for RL
+        # fine-tuning while the trunk learns from the imitation terms alone.
+        self.detach_critic = bool(detach_critic)
         self.cfg = loss_cfg.validate()
         self.trunk = modules.trunk
         self.actor = modules.actor
@@ -84,7 +90,10 @@ class ImitationLoss(LossModule):
             "loss_blocking": cfg.blocking_coeff * _masked_mean(block_bce, rows),
         }
         if cfg.critic_coeff > 0 and RETURN in td.keys(True, True):
-            value = self.value_head(td).get(keys.STATE_VALUE).squeeze(-1)
+            critic_in = td
+            if self.detach_critic:
+                critic_in = td.select(keys.EMBEDDING).apply(torch.Tensor.detach)
+            value = self.value_head(critic_in).get(keys.STATE_VALUE).squeeze(-1)
             target = td.get(RETURN).squeeze(-1)
             out["loss_critic"] = cfg.critic_coeff * _masked_mean((value - target) ** 2, rows)
         else:

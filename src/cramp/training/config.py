@@ -30,6 +30,7 @@ __all__ = [
     "EvalConfig",
     "ExpertConfig",
     "LoggerConfig",
+    "MixtureComponent",
     "OptimConfig",
     "PretrainConfig",
     "TrainConfig",
@@ -322,6 +323,38 @@ class EvalConfig:
         return out
 
 
+# The fields a pretraining mixture component must set (the rest default to the pretrain block).
+MIXTURE_REQUIRED = ("size", "density", "num_agents")
+
+
+@dataclass
+class MixtureComponent:
+    """One instance distribution of ``pretrain.mixture``: the ``env`` config with ``size``,
+    ``density``, ``num_agents`` (required) and ``max_steps`` (null = ``env.max_steps``)
+    replaced, demonstrated by ``planner`` (null = ``pretrain.planner``) in ``episodes``
+    episodes (null = ``pretrain.episodes``)."""
+
+    size: int | None = None
+    density: float | None = None
+    num_agents: int | None = None
+    planner: str | None = None
+    episodes: int | None = None
+    max_steps: int | None = None
+
+    def env_config(self, env: TrainEnvConfig) -> TrainEnvConfig:
+        """``env`` with this component's distribution (and episode cap, when set)."""
+        changes: dict[str, Any] = {"size": self.size, "density": self.density,
+                                   "num_agents": self.num_agents}
+        if self.max_steps is not None:
+            changes["max_steps"] = self.max_steps
+        return dataclasses.replace(env, **changes)
+
+    def name(self, default_planner: str) -> str:
+        """``20x20-d0.3-a8-odrmstar``: names the component's demonstration cache file."""
+        planner = self.planner if self.planner is not None else default_planner
+        return f"{self.size}x{self.size}-d{self.density:g}-a{self.num_agents}-{planner}"
+
+
 @dataclass
 class PretrainConfig:
     """Offline imitation pretraining before RL (paper III-C offline; issue 8), in
@@ -337,6 +370,21 @@ class PretrainConfig:
     run after it (checkpointed). RL then continues at ``finetune_lr`` (null = ``optim.lr``).
     ``episodes`` 0 disables the phase. Skipped on ``resume`` (it ran before the first
     checkpoint).
+
+    ``ema_decay`` keeps an exponential moving average of the weights over the cloning updates
+    (0 = off); the averaged weights play the DAgger rounds and the held-out evaluation and are
+    the ones the phase leaves in the network. ``critic_coeff`` fits the value head to the
+    demonstrations' discounted returns on a detached embedding (the trunk learns from imitation
+    alone). ``critic_warmup_iterations`` RL iterations after the phase update the value head
+    only, so the actor meets advantages from a critic fitted to its own returns.
+
+    ``mixture`` (empty = ``env`` alone) trains on several instance distributions at once
+    (:class:`MixtureComponent`): one cached demonstration set per component (files in the
+    directory ``dataset``, null = the run dir), all replayed into one set of batches; DAgger
+    round ``r`` plays component ``r mod K``. ``init_from`` (null, a checkpoint file or a run
+    dir) loads the model weights before the phase on a fresh start (the model config must
+    match). ``round_batches`` > 0 caps a DAgger round's epoch at that many batches: the round's
+    new ones plus a seeded uniform sample of the older ones (0 = every batch so far).
     """
 
     episodes: int = 3000
@@ -352,10 +400,17 @@ class PretrainConfig:
     dagger_time_limit: float = 1.0
     dataset: str | None = None
     only: bool = False
+    ema_decay: float = 0.995
+    critic_coeff: float = 0.5
+    critic_warmup_iterations: int = 50
+    mixture: list[MixtureComponent] = field(default_factory=list)
+    init_from: str | None = None
+    round_batches: int = 0
 
     def problems(self) -> list[str]:
-        out = []
-        for name in ("episodes", "epochs", "dagger_rounds"):
+        out = self._mixture_structure_problems()
+        for name in ("episodes", "epochs", "dagger_rounds", "critic_warmup_iterations",
+                     "round_batches"):
             value = getattr(self, name)
             if not _is_int(value) or value < 0:
                 out.append(f"{name} must be an integer >= 0, got {value!r}")
@@ -375,10 +430,66 @@ class PretrainConfig:
             out.append(f"finetune_lr must be null or > 0, got {self.finetune_lr!r}")
         if self.planner not in EXPERT_PLANNERS:
             out.append(f"planner must be one of {EXPERT_PLANNERS}, got {self.planner!r}")
+        if not _is_number(self.ema_decay) or not 0 <= self.ema_decay < 1:
+            out.append(f"ema_decay must be in [0, 1) (0 = off), got {self.ema_decay!r}")
+        if not _is_number(self.critic_coeff) or self.critic_coeff < 0:
+            out.append(f"critic_coeff must be >= 0, got {self.critic_coeff!r}")
         if self.dataset is not None and not self.dataset:
             out.append("dataset must be null or a path")
         if self.only and self.episodes == 0:
             out.append("only=true needs episodes > 0 (there would be nothing to train)")
+        if self.init_from is not None and not self.init_from:
+            out.append("init_from must be null or a checkpoint file / run dir")
+        return out
+
+    def _mixture_structure_problems(self) -> list[str]:
+        """Missing fields, bad planner / episodes and repeated components (the env-dependent
+        checks are :meth:`mixture_problems`)."""
+        out: list[str] = []
+        if not isinstance(self.mixture, list):
+            return [f"mixture must be a list of components, got {self.mixture!r}"]
+        seen: dict[tuple[Any, ...], int] = {}
+        for i, comp in enumerate(self.mixture):
+            where = f"mixture[{i}]"
+            if not isinstance(comp, MixtureComponent):
+                out.append(f"{where} must be a mapping with size, density, num_agents (and "
+                           f"optionally planner, episodes, max_steps), got {comp!r}")
+                continue
+            missing = [name for name in MIXTURE_REQUIRED if getattr(comp, name) is None]
+            out.extend(f"{where}.{name} is required" for name in missing)
+            if comp.planner is not None and comp.planner not in EXPERT_PLANNERS:
+                out.append(
+                    f"{where}.planner must be null or one of {EXPERT_PLANNERS}, "
+                    f"got {comp.planner!r}"
+                )
+            if comp.episodes is not None and (not _is_int(comp.episodes) or comp.episodes < 1):
+                out.append(f"{where}.episodes must be null or an integer >= 1, "
+                           f"got {comp.episodes!r}")
+            if missing:
+                continue
+            # Components share a cache directory, one file per name: a repeat would clash.
+            key = (comp.size, comp.density, comp.num_agents, comp.planner or self.planner)
+            if key in seen:
+                out.append(f"{where} repeats mixture[{seen[key]}] (same size, density, "
+                           "num_agents and planner: raise that component's episodes instead)")
+            else:
+                seen[key] = i
+        return out
+
+    def mixture_problems(self, env: TrainEnvConfig) -> list[str]:
+        """Each component's env config checked like ``env`` (``pretrain.mixture[i].<field>``
+        messages); problems ``env`` itself has are reported once, under ``env``."""
+        if not isinstance(self.mixture, list):
+            return []
+        inherited = set(env.problems())
+        out: list[str] = []
+        for i, comp in enumerate(self.mixture):
+            if not isinstance(comp, MixtureComponent) or any(
+                getattr(comp, name) is None for name in MIXTURE_REQUIRED
+            ):
+                continue  # reported by problems()
+            own = comp.env_config(env).problems()
+            out.extend(f"pretrain.mixture[{i}].{p}" for p in own if p not in inherited)
         return out
 
 
@@ -556,6 +667,7 @@ def config_problems(cfg: TrainConfig) -> list[str]:
     for name in ("env", "model", "loss", "expert", "collector", "optim", "logger", "checkpoint",
                  "eval", "pretrain"):
         out.extend(_group_problems(getattr(cfg, name), name))
+    out.extend(cfg.pretrain.mixture_problems(cfg.env))
     if cfg.curriculum is not None:
         from cramp.training.curriculum_feedback import curriculum_problems
 

@@ -161,7 +161,34 @@ class Trainer:
             )
         if loaded is not None:
             self._load(loaded)
+        elif cfg.pretrain.init_from is not None:
+            self._warm_start(cfg.pretrain.init_from)
         return loaded.payload if loaded is not None else None
+
+    def _warm_start(self, source: str) -> None:
+        """``pretrain.init_from``: the model weights of another run (a checkpoint file or run
+        dir; an exported half-precision file too, ``load_state_dict`` casts) before the first
+        update. Weights only: the optimizer, counters and RNG streams start fresh. A checkpoint
+        of a differently shaped model is refused, naming the differing ``model`` fields."""
+        from cramp.training.policy_planner import resolve_checkpoint
+
+        path = resolve_checkpoint(source)
+        payload = ckpt.load(path)
+        stored = (yaml.safe_load(payload["config_yaml"]) or {}).get("model") or {}
+        # Through YAML, as the stored one went, so tuples and lists compare equal.
+        now = yaml.safe_load(yaml.safe_dump(to_plain_dict(self.cfg.model)))
+        differing = sorted(k for k in set(stored) | set(now) if stored.get(k) != now.get(k))
+        if differing:
+            raise ConfigError([
+                f"pretrain.init_from: {path} holds a model with model.{k}={stored.get(k)!r}, "
+                f"this run has model.{k}={now.get(k)!r}"
+                for k in differing
+            ])
+        self.modules.network.load_state_dict(payload["model"])
+        counters = payload.get("counters") or payload.get("provenance") or {}
+        frames = counters.get("frames")
+        print(f"pretrain.init_from: loaded model weights from {path}"
+              + (f" ({frames} frames)" if frames is not None else ""), flush=True)
 
     def _load(self, loaded: ckpt.LoadedCheckpoint) -> None:
         payload = loaded.payload
@@ -219,6 +246,19 @@ class Trainer:
         return {f"eval/{k}": v for k, v in results.summary().items()}
 
     # -- one update -----------------------------------------------------------------------------
+    def critic_warming_up(self) -> bool:
+        """The first ``pretrain.critic_warmup_iterations`` RL iterations after pretraining
+        update the value head only: the pretrained actor would otherwise take its first policy
+        gradients from a critic that has never seen its own returns."""
+        pre = self.cfg.pretrain
+        return pre.episodes > 0 and self.iteration < pre.critic_warmup_iterations
+
+    def _keep_critic_gradients_only(self) -> None:
+        critic = {id(p) for p in self.modules.value_head.parameters()}
+        for param in self.params:
+            if id(param) not in critic:
+                param.grad = None
+
     def update(self, batch) -> dict[str, float]:
         cfg = self.cfg
         lr = learning_rate(cfg, self.frames)
@@ -242,6 +282,8 @@ class Trainer:
                     )
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
+                if self.critic_warming_up():
+                    self._keep_critic_gradients_only()
                 norm = torch.nn.utils.clip_grad_norm_(
                     self.params, cfg.optim.max_grad_norm, error_if_nonfinite=True
                 )
@@ -253,6 +295,7 @@ class Trainer:
                 logged.setdefault("loss/total", []).append(float(loss.detach()))
         out = {k: float(np.mean(v)) for k, v in logged.items()}
         out["optim/grad_norm"] = float(np.mean(grad_norms))
+        out["optim/critic_only"] = float(self.critic_warming_up())
         out["optim/lr"] = lr
         return out
 
@@ -400,13 +443,14 @@ def _csv_columns() -> list[str]:
                   "collisions_obstacle", "collisions_bounds", "collisions_total", "total_moves"]
     return [
         "loss/total", *_loss_term_names(),
-        "optim/lr", "optim/grad_norm",
+        "optim/lr", "optim/grad_norm", "optim/critic_only",
         "time/collect_s", "time/update_s", "time/agent_steps_per_s", "episodes",
         *(f"episode/{k}" for k in episode),
         *(f"reward/{k}" for k in (*REWARD_TERMS, "total")),
         "demo/share", "demo/expert_failures_total",
         "pretrain/round", "pretrain/updates", "pretrain/seconds", "pretrain/loss_imitation",
-        "pretrain/loss_valid", "pretrain/loss_blocking", "pretrain/accuracy",
+        "pretrain/loss_valid", "pretrain/loss_blocking", "pretrain/loss_critic",
+        "pretrain/accuracy",
         *(f"eval/{k}" for k in evaluation),
     ]
 

@@ -1,9 +1,11 @@
 """``cramp.solve(instance, planner="policy", checkpoint=path)``: a trained policy as a planner.
 
-The checkpoint's own config (a YAML string inside it) rebuilds the network; the weights load
-with ``torch.load(weights_only=True)`` via :mod:`cramp.training.checkpoint`. The policy then
-acts greedily (argmax) and decentrally in the env, one episode, and the executed positions are
-returned as the expert issue's :class:`~cramp.experts.solution.Solution` (issue 4, "Contract").
+Without ``checkpoint`` the policy shipped inside the package is used
+(:func:`cramp.pretrained.default_policy_path`, issue 8). The checkpoint's own config (a YAML
+string inside it) rebuilds the network; the weights load with ``torch.load(weights_only=True)``
+via :mod:`cramp.training.checkpoint`. The policy then acts greedily (argmax) and decentrally in
+the env, one episode, and the executed positions are returned as the expert issue's
+:class:`~cramp.experts.solution.Solution` (issue 4, "Contract").
 """
 
 from __future__ import annotations
@@ -38,12 +40,27 @@ def _load(path: str, mtime_ns: int, num_agents: int) -> tuple[TrainConfig, Cramp
     return cfg, modules
 
 
-def load_policy(checkpoint: str | Path, num_agents: int) -> tuple[TrainConfig, CrampModules]:
-    """The training config and the network of ``checkpoint`` (cached per file version).
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.samefile(b)
+    except OSError:  # pruned by a concurrent save in between
+        return False
 
-    ``checkpoint`` may be a run dir, its ``checkpoints/`` folder or a ``.pt`` file; for a folder
-    the newest valid checkpoint is used.
+
+def resolve_checkpoint(checkpoint: str | Path | None) -> Path:
+    """The checkpoint file that ``checkpoint`` names, as an absolute path.
+
+    ``None`` is the shipped policy (:func:`cramp.pretrained.default_policy_path`, which raises
+    ``FileNotFoundError`` when the package holds none). Otherwise ``checkpoint`` may be a run
+    dir, its ``checkpoints/`` folder or a ``.pt`` file; for a folder the newest valid checkpoint
+    is used (falling back past corrupt ones, as resume does), named by its ``ckpt-<frames>.pt``
+    file rather than the ``latest.pt`` link.
     """
+    if checkpoint is None:
+        # Looked up through the module so tests (and users) can point the default elsewhere.
+        from cramp import pretrained
+
+        return pretrained.default_policy_path().resolve()
     path = Path(checkpoint)
     if path.is_dir():
         folder = path / "checkpoints" if (path / "checkpoints").is_dir() else path
@@ -51,21 +68,37 @@ def load_policy(checkpoint: str | Path, num_agents: int) -> tuple[TrainConfig, C
         if found is None:
             raise ckpt.CheckpointError(f"{folder}: no valid checkpoint")
         path = found.path
+        # latest.pt is a hard link that the next save swaps; name the step file it points at,
+        # which never changes (and says how many frames it holds).
+        if path.name == ckpt.LATEST_NAME:
+            same = [f for _, f in ckpt.step_checkpoints(folder) if _same_file(f, path)]
+            path = same[0] if same else path
     if not path.is_file():
         raise ckpt.CheckpointError(f"{path}: no such checkpoint file")
-    resolved = path.resolve()
+    return path.resolve()
+
+
+def load_policy(
+    checkpoint: str | Path | None, num_agents: int
+) -> tuple[TrainConfig, CrampModules]:
+    """The training config and the network of ``checkpoint`` (cached per file version).
+
+    ``checkpoint`` is resolved by :func:`resolve_checkpoint` (``None``: the shipped policy).
+    """
+    resolved = resolve_checkpoint(checkpoint)
     return _load(str(resolved), resolved.stat().st_mtime_ns, int(num_agents))
 
 
 def solve_with_policy(
     instance: Any,
-    checkpoint: str | Path,
+    checkpoint: str | Path | None = None,
     collision_system: str = "priority",
     max_steps: int = 256,
     time_limit: float | None = None,
 ) -> Solution:
     """Run the checkpoint's policy greedily on ``instance`` for at most ``max_steps`` steps.
 
+    ``checkpoint=None`` runs the shipped policy (:mod:`cramp.pretrained`).
     ``success`` is True iff all agents stand on their goals at the end; ``paths`` holds the
     executed positions ``[T+1, A, 2]`` up to that step (or ``max_steps``). ``time_limit`` is
     accepted for API symmetry with the search planners and ignored (the episode length bounds
@@ -78,7 +111,8 @@ def solve_with_policy(
             f"collision_system must be 'priority' or 'soft', got {collision_system!r}"
         )
     start = time.perf_counter()
-    cfg, modules = load_policy(checkpoint, int(instance.num_agents))
+    resolved = resolve_checkpoint(checkpoint)
+    cfg, modules = load_policy(resolved, int(instance.num_agents))
     env_cfg = dataclasses.replace(cfg.env, collision_system=collision_system, max_steps=max_steps)
     env = make_training_env(env_cfg, cfg.model, 1, seed=0, instances=[instance])
     with torch.random.fork_rng(devices=[]):
@@ -94,7 +128,7 @@ def solve_with_policy(
         success=bool(result.success[0]),
         runtime_s=time.perf_counter() - start,
         info={
-            "checkpoint": str(checkpoint),
+            "checkpoint": str(resolved),
             "collision_system": collision_system,
             "collisions_agent": int(collisions[0]),
             "collisions_obstacle": int(collisions[1]),
@@ -114,11 +148,11 @@ def plan(
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """The ``cramp.planning`` registry form: ``(paths, info)`` for ``solve(planner="policy")``.
 
-    ``cramp.solve`` then validates the paths and builds the ``Solution``; ``success`` there is
-    "all agents on their goals at the last step", the same as :func:`solve_with_policy`.
+    ``checkpoint=None`` (the default) is the shipped policy; ``info["checkpoint"]`` names the
+    file that was used. ``cramp.solve`` then validates the paths and builds the ``Solution``;
+    ``success`` there is "all agents on their goals at the last step", the same as
+    :func:`solve_with_policy`.
     """
-    if checkpoint is None:
-        raise ValueError("argument 'checkpoint' is required for planner='policy'")
     sol = solve_with_policy(instance, checkpoint, collision_system, max_steps, time_limit)
     return sol.paths, {**sol.info, "success": sol.success, "steps": sol.num_steps}
 

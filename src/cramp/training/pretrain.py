@@ -16,16 +16,19 @@ Three steps, each a function:
 
 The training loop runs these before RL (``pretrain.episodes > 0``); ``pretrain.only=true``
 stops after them with a checkpoint that ``resume=true`` or ``cramp.solve(planner="policy")``
-can use.
+can use. With ``pretrain.mixture`` the phase trains on several instance distributions at once
+(:func:`pretrain_components`): one demonstration set per component, DAgger rounds cycling
+through them (the paper evaluates on 20x20 maps at several densities and team sizes, III-H).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,15 +41,19 @@ from torchrl.envs import ExplorationType, set_exploration_type
 from cramp.models import ModelConfig, keys
 from cramp.objectives.imitation import RETURN, STEP_VALID, ImitationLoss
 from cramp.objectives.loss import EXPERT_ACTION
+from cramp.training.collectors import derive_seed
 from cramp.training.config import TrainEnvConfig
 from cramp.training.environment import make_training_env
 
 __all__ = [
     "DemonstrationSet",
+    "PretrainComponent",
+    "WeightAverage",
     "behaviour_cloning",
     "generate_demonstrations",
     "load_demonstrations",
     "obtain_demonstrations",
+    "pretrain_components",
     "replay_demonstrations",
     "save_demonstrations",
 ]
@@ -312,6 +319,53 @@ def _with_initial_state(batch: TensorDictBase, model_cfg: ModelConfig) -> Tensor
     return out
 
 
+class WeightAverage:
+    """Exponential moving average of a module's parameters (Polyak averaging).
+
+    A greedy policy is brittle: one epoch can flip the argmax in the few states that decide an
+    episode (who yields in a corridor), so the held-out success of the raw weights swings from
+    round to round. The average over the last ~``1 / (1 - decay)`` updates is the policy the
+    DAgger rounds play and the phase returns. The decay warms up as ``(1 + n) / (10 + n)``
+    (capped at ``decay``) so the first updates are not diluted by the initial weights.
+    """
+
+    def __init__(self, module: torch.nn.Module, decay: float) -> None:
+        if not 0.0 < decay < 1.0:
+            raise ValueError(f"WeightAverage: decay must be in (0, 1), got {decay}")
+        self.decay = float(decay)
+        self.params = [p for p in module.parameters() if p.requires_grad]
+        self.average = [p.detach().clone() for p in self.params]
+        self.count = 0
+
+    @torch.no_grad()
+    def update(self) -> None:
+        """Fold the current parameters into the average (after each optimizer step)."""
+        self.count += 1
+        decay = min(self.decay, (1.0 + self.count) / (10.0 + self.count))
+        for average, param in zip(self.average, self.params, strict=True):
+            average.lerp_(param.detach(), 1.0 - decay)
+
+    @staticmethod
+    @torch.no_grad()
+    def _copy(targets: Sequence[torch.Tensor], sources: Sequence[torch.Tensor]) -> None:
+        for target, source in zip(targets, sources, strict=True):
+            target.copy_(source)
+
+    @contextlib.contextmanager
+    def applied(self) -> Iterator[None]:
+        """The averaged weights in the module inside the block, the trained ones after it."""
+        trained = [p.detach().clone() for p in self.params]
+        self._copy(self.params, self.average)
+        try:
+            yield
+        finally:
+            self._copy(self.params, trained)
+
+    def commit(self) -> None:
+        """Leave the averaged weights in the module for good."""
+        self._copy(self.params, self.average)
+
+
 def behaviour_cloning(
     loss: ImitationLoss,
     optimizer: torch.optim.Optimizer,
@@ -323,10 +377,12 @@ def behaviour_cloning(
     should_stop: Callable[[], bool],
     log: Callable[[dict[str, float]], None],
     seed: int,
+    average: WeightAverage | None = None,
 ) -> dict[str, float]:
     """Up to ``epochs`` shuffled passes over ``batches``; stops early at ``deadline``
-    (``time.monotonic()``) or when ``should_stop()``. ``log`` receives one row per epoch.
-    Returns the counters ``updates`` and ``epochs`` (fractional when cut short)."""
+    (``time.monotonic()``) or when ``should_stop()``. ``log`` receives one row per epoch;
+    ``average`` (when given) is updated after every step. Returns the counters ``updates`` and
+    ``epochs`` (fractional when cut short)."""
     generator = torch.Generator().manual_seed(seed)
     params = [p for group in optimizer.param_groups for p in group["params"]]
     updates = 0
@@ -347,6 +403,8 @@ def behaviour_cloning(
             total.backward()
             torch.nn.utils.clip_grad_norm_(params, max_grad_norm, error_if_nonfinite=True)
             optimizer.step()
+            if average is not None:
+                average.update()
             updates += 1
             seen += 1
             for k, v in terms.items():
@@ -453,6 +511,65 @@ def _split_by_length(batch: TensorDictBase, size: int) -> list[TensorDictBase]:
 
 
 @dataclass
+class PretrainComponent:
+    """One instance distribution of the phase: its env config (distribution and episode cap),
+    expert ``planner``, demonstration count and seed, and the ``.npz`` cache file."""
+
+    name: str
+    env: TrainEnvConfig
+    planner: str
+    episodes: int
+    seed: int
+    cache: Path
+
+
+def pretrain_components(cfg: Any, run_dir: Path, seed: int) -> list[PretrainComponent]:
+    """The distributions ``cfg.pretrain`` trains on.
+
+    An empty ``pretrain.mixture`` is ``env`` alone with the phase's own seed and the cache file
+    ``pretrain.dataset`` (null: ``<run dir>/demonstrations.npz``). Otherwise one component per
+    entry, each with a seed derived from ``seed`` and its index and the cache
+    ``<dataset or run dir>/demonstrations-<name>.npz``.
+    """
+    pre = cfg.pretrain
+    if not pre.mixture:
+        cache = Path(pre.dataset) if pre.dataset else Path(run_dir) / "demonstrations.npz"
+        return [PretrainComponent("env", cfg.env, pre.planner, pre.episodes, seed, cache)]
+    folder = Path(pre.dataset) if pre.dataset else Path(run_dir)
+    if folder.is_file():
+        raise ValueError(
+            f"pretrain.dataset {folder} is a file; with pretrain.mixture it names the directory "
+            "that holds one demonstration cache per component"
+        )
+    out = []
+    for index, comp in enumerate(pre.mixture):
+        name = comp.name(pre.planner)
+        out.append(PretrainComponent(
+            name=name,
+            env=comp.env_config(cfg.env),
+            planner=comp.planner if comp.planner is not None else pre.planner,
+            episodes=comp.episodes if comp.episodes is not None else pre.episodes,
+            seed=derive_seed(seed, "mixture", index),
+            cache=folder / f"demonstrations-{name}.npz",
+        ))
+    return out
+
+
+def _round_batches(
+    batches: Sequence[TensorDictBase], new: int, cap: int, rng: np.random.Generator
+) -> Sequence[TensorDictBase]:
+    """What one DAgger round trains on: every batch (``cap`` 0, or no more than ``cap``), else
+    the ``new`` last ones plus a uniform sample of the older ones, ``cap`` in all (at least the
+    new ones). Keeps late rounds as cheap as early ones on a long run."""
+    if cap <= 0 or len(batches) <= cap:
+        return batches
+    older = len(batches) - new
+    take = min(older, max(0, cap - new))
+    picked = np.sort(rng.choice(older, size=take, replace=False)) if take else []
+    return [batches[i] for i in picked] + list(batches[older:])
+
+
+@dataclass
 class PhaseReport:
     """What :func:`run_pretraining` did: ``stopped`` is True when ``should_stop`` cut it."""
 
@@ -475,27 +592,46 @@ def run_pretraining(
 ) -> PhaseReport:
     """The whole offline phase of ``cfg.pretrain`` (a :class:`TrainConfig`) on ``modules``.
 
-    Behaviour cloning on the (cached) demonstration set, then DAgger rounds until
-    ``pretrain.dagger_rounds`` or ``pretrain.max_minutes``. After the cloning epochs and every
-    round, ``write_row`` gets a metrics row (``pretrain/*`` and, with ``evaluate``, the
-    held-out ``eval/*``). Parameters are updated in place (a collector sharing them sees them).
+    Behaviour cloning on the (cached) demonstration sets of :func:`pretrain_components`, then
+    DAgger rounds (round ``r`` on component ``r mod K``) until ``pretrain.dagger_rounds`` or
+    ``pretrain.max_minutes``; ``pretrain.round_batches`` caps a round's epoch. After the
+    cloning epochs and every round, ``write_row`` gets a metrics row (``pretrain/*`` and, with
+    ``evaluate``, the held-out ``eval/*``). Parameters are updated in place (a collector
+    sharing them sees them).
     """
     pre = cfg.pretrain
     began = time.monotonic()
     deadline = began + pre.max_minutes * 60 if pre.max_minutes else None
-    cache = Path(pre.dataset) if pre.dataset else Path(run_dir) / "demonstrations.npz"
-    data, source = obtain_demonstrations(
-        cfg.env, pre.episodes, pre.planner, seed, pre.time_limit, cfg.expert.inflation, cache
-    )
-    batches = list(replay_demonstrations(data, cfg.env, cfg.model, pre.batch_episodes,
-                                         cfg.loss.gamma))
-    print(f"pretrain: {len(data)} demonstrations ({source}: {cache}), "
-          f"{len(batches)} batches, {time.monotonic() - began:.1f} s", flush=True)
-    # The critic is left to RL: demonstration returns (~+20 at the team reward) would give a
-    # squared error that swamps the imitation gradient through the shared trunk.
-    loss_cfg = dataclasses.replace(cfg.loss, critic_coeff=0.0)
-    loss = ImitationLoss(modules, loss_cfg, masked_greedy=cfg.model.greedy_valid_only)
+    components = pretrain_components(cfg, Path(run_dir), seed)
+    batches: list[TensorDictBase] = []
+    episodes = 0
+    sources = set()
+    for comp in components:
+        data, source = obtain_demonstrations(comp.env, comp.episodes, comp.planner, comp.seed,
+                                             pre.time_limit, cfg.expert.inflation, comp.cache)
+        # Batches of different team sizes share the list: ImitationLoss reduces per batch.
+        replayed = replay_demonstrations(data, comp.env, cfg.model, pre.batch_episodes,
+                                         cfg.loss.gamma)
+        batches.extend(replayed)
+        episodes += len(data)
+        sources.add(source)
+        label = "" if comp.name == "env" else f" [{comp.name}]"
+        print(f"pretrain{label}: {len(data)} demonstrations ({source}: {comp.cache}), "
+              f"expert failures {data.meta.get('failures', 0)}, {len(replayed)} batches, "
+              f"{time.monotonic() - began:.1f} s", flush=True)
+    source = sources.pop() if len(sources) == 1 else "cache+generated"
+    round_rng = np.random.default_rng(derive_seed(seed, "round_batches"))
+    # The critic regresses on a detached embedding (ImitationLoss.detach_critic): fitted for
+    # RL fine-tuning without its large squared error reshaping the trunk.
+    loss_cfg = dataclasses.replace(cfg.loss, critic_coeff=pre.critic_coeff)
+    loss = ImitationLoss(modules, loss_cfg, masked_greedy=cfg.model.greedy_valid_only,
+                         detach_critic=True)
     optimizer = torch.optim.Adam(loss.parameters(), lr=pre.lr)
+    average = WeightAverage(modules.network, pre.ema_decay) if pre.ema_decay > 0 else None
+
+    def deployed() -> contextlib.AbstractContextManager[None]:
+        # The weights that act: the average when there is one (evaluation, DAgger rollouts).
+        return average.applied() if average is not None else contextlib.nullcontext()
     updates = rounds = 0
     last: dict[str, float] = {}
 
@@ -508,7 +644,8 @@ def run_pretraining(
         row.update({"pretrain/round": float(rounds), "pretrain/updates": float(updates),
                     "pretrain/seconds": time.monotonic() - began})
         if evaluate is not None:
-            row.update(evaluate())
+            with deployed():
+                row.update(evaluate())
         write_row(row)
         print(f"pretrain {stage}: updates {updates} | imitation "
               f"{row.get('pretrain/loss_imitation', float('nan')):.3f} | accuracy "
@@ -520,15 +657,21 @@ def run_pretraining(
         return should_stop() or (deadline is not None and time.monotonic() >= deadline)
 
     done = behaviour_cloning(loss, optimizer, batches, cfg.model, pre.epochs,
-                             cfg.optim.max_grad_norm, deadline, should_stop, keep, seed)
+                             cfg.optim.max_grad_norm, deadline, should_stop, keep, seed,
+                             average)
     updates += int(done["updates"])
     report("cloning")
     while rounds < pre.dagger_rounds and not out_of_time():
-        corrections = collect_corrections(
-            modules.greedy_policy, cfg.env, cfg.model, pre.dagger_episodes,
-            seed + 1 + rounds, pre.planner, pre.dagger_time_limit, cfg.expert.inflation,
-        )
-        batches.extend(_split_by_length(corrections, max(1, pre.batch_episodes // 2)))
+        # The network does not depend on the team size, so one greedy module plays every
+        # component's envs (their primers size the LSTM state).
+        comp = components[rounds % len(components)]
+        with deployed():
+            corrections = collect_corrections(
+                modules.greedy_policy, comp.env, cfg.model, pre.dagger_episodes,
+                seed + 1 + rounds, comp.planner, pre.dagger_time_limit, cfg.expert.inflation,
+            )
+        new = _split_by_length(corrections, max(1, pre.batch_episodes // 2))
+        batches.extend(new)
         rounds += 1
         if deadline is not None:
             # Anneal towards the end of the budget: late rounds add few new states, and a full
@@ -536,9 +679,13 @@ def run_pretraining(
             left = max(0.0, (deadline - time.monotonic()) / (pre.max_minutes * 60))
             for group in optimizer.param_groups:
                 group["lr"] = pre.lr * (0.25 + 0.75 * left)
-        done = behaviour_cloning(loss, optimizer, batches, cfg.model, 1, cfg.optim.max_grad_norm,
-                                 deadline, should_stop, keep, seed + rounds)
+        this_round = _round_batches(batches, len(new), pre.round_batches, round_rng)
+        done = behaviour_cloning(loss, optimizer, this_round, cfg.model, 1,
+                                 cfg.optim.max_grad_norm, deadline, should_stop, keep,
+                                 seed + rounds, average)
         updates += int(done["updates"])
-        report(f"round {rounds}")
-    return PhaseReport(len(data), source, updates, rounds, time.monotonic() - began,
+        report(f"round {rounds}" if len(components) == 1 else f"round {rounds} [{comp.name}]")
+    if average is not None:
+        average.commit()
+    return PhaseReport(episodes, source, updates, rounds, time.monotonic() - began,
                        should_stop())
