@@ -88,4 +88,4 @@ pretrain:
   init_from: null
   # >0: a DAgger round trains on its new batches plus a seeded sample of older ones, this many
   # in all (0: one epoch over every batch so far, slower with every round).
-  round_batches: 0
+  round_batches: 32

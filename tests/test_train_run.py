@@ -89,7 +89,7 @@ def test_smoke_run_writes_checkpoints_and_events(tmp_path: Path) -> None:
 
 def test_critic_warmup_keeps_only_value_head_gradients(tmp_path: Path) -> None:
     from cramp.training.config import build_config
-    from cramp.training.loop import Trainer
+    from cramp.training.loop import Trainer, learning_rate
 
     cfg = build_config({"model": {"conv_channels": [4, 8], "feature_dim": 16, "lstm_hidden": 16,
                                   "gnn_dims": [8], "head_hidden": [16]},
@@ -106,6 +106,11 @@ def test_critic_warmup_keeps_only_value_head_gradients(tmp_path: Path) -> None:
     assert not trainer.critic_warming_up()
     no_pretraining = Trainer(build_config({"pretrain": {"episodes": 0}}), tmp_path / "b")
     assert not no_pretraining.critic_warming_up()
+    # A run warm-started from another one is a fine-tune too: warm-up and finetune_lr apply.
+    warm = build_config({"pretrain": {"episodes": 0, "init_from": str(tmp_path / "x.pt")}})
+    assert Trainer(warm, tmp_path / "c").critic_warming_up()
+    assert learning_rate(warm, 0) == warm.pretrain.finetune_lr
+    assert learning_rate(no_pretraining.cfg, 0) == no_pretraining.cfg.optim.lr
 
 
 @pytest.mark.slow

@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -160,6 +160,8 @@ def table1_markdown(
     measured: Mapping[tuple[str, int, float], Mapping[str, Any]],
     planners: Sequence[str],
     paper: Mapping[tuple[str, int, float, str], Cell] | None = None,
+    *,
+    unranked: Collection[str] = UNRANKED_PLANNERS,
 ) -> str:
     """Markdown in the layout of the paper's Table I: one block per agent count, columns
     metric x density, the paper's rows (PRIMAL, DHC, PICO, CPL, CRAMP) and then one row per
@@ -167,7 +169,8 @@ def table1_markdown(
 
     Best and second best per column are **bold** and _italic_ (the paper's green and orange),
     ranked over the paper's rows and the measured learned planners; the centralised references
-    and the baselines (`UNRANKED_PLANNERS`) are printed for scale but not ranked.
+    and the baselines (``unranked``, by default `UNRANKED_PLANNERS`) are printed for scale but
+    not ranked; `cramp.evaluation.report` passes the labels it gave those planners.
     """
     paper = load_paper_table1() if paper is None else paper
     dens = TABLE1_DENSITIES
@@ -186,7 +189,7 @@ def table1_markdown(
         for planner in planners:
             cells = [_measured_cell(measured.get((planner, agents, d)), metric)
                      for _, metric, _, _ in TABLE1_METRICS for d in dens]
-            rows.append((f"{planner} (measured)", cells, planner not in UNRANKED_PLANNERS))
+            rows.append((f"{planner} (measured)", cells, planner not in unranked))
         columns = [(higher, decimals) for _, _, higher, decimals in TABLE1_METRICS for _ in dens]
         labels_by_column = []
         for column, (higher, _) in enumerate(columns):

@@ -405,7 +405,7 @@ class PretrainConfig:
     critic_warmup_iterations: int = 50
     mixture: list[MixtureComponent] = field(default_factory=list)
     init_from: str | None = None
-    round_batches: int = 0
+    round_batches: int = 32
 
     def problems(self) -> list[str]:
         out = self._mixture_structure_problems()

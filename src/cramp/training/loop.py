@@ -82,11 +82,18 @@ class StopFlag:
         self._previous.clear()
 
 
+def starts_pretrained(cfg: TrainConfig) -> bool:
+    """RL fine-tunes a pretrained policy: one cloned in this run (``pretrain.episodes > 0``) or
+    warm-started from another (``pretrain.init_from``). Such runs use ``pretrain.finetune_lr``
+    and the critic-only warm-up."""
+    return cfg.pretrain.episodes > 0 or cfg.pretrain.init_from is not None
+
+
 def learning_rate(cfg: TrainConfig, frames: int) -> float:
     """The schedule of ``optim.lr_schedule`` at ``frames`` collected env-steps."""
     opt = cfg.optim
     base = opt.lr
-    if cfg.pretrain.episodes > 0 and cfg.pretrain.finetune_lr is not None:
+    if starts_pretrained(cfg) and cfg.pretrain.finetune_lr is not None:
         # Fine-tuning a pretrained policy: a smaller step keeps RL from undoing the cloning.
         base = cfg.pretrain.finetune_lr
     if opt.lr_schedule == "constant" or cfg.total_frames <= 0:
@@ -251,7 +258,7 @@ class Trainer:
         update the value head only: the pretrained actor would otherwise take its first policy
         gradients from a critic that has never seen its own returns."""
         pre = self.cfg.pretrain
-        return pre.episodes > 0 and self.iteration < pre.critic_warmup_iterations
+        return starts_pretrained(self.cfg) and self.iteration < pre.critic_warmup_iterations
 
     def _keep_critic_gradients_only(self) -> None:
         critic = {id(p) for p in self.modules.value_head.parameters()}

@@ -1,0 +1,393 @@
+"""Combine finished ``python -m cramp.evaluate`` output folders into one report (issue 8).
+
+The paper's tables compare several methods on the same instances (Paper IV-C Table I, IV-D
+Table II, the POGEMA comparison), but each method is often evaluated in its own run: the policy
+in one, LaCAM in another, three ablation checkpoints in three runs that all call their planner
+``policy``. This module reads those folders and writes the Markdown sections the runner would
+have written had all of them been one run (`cramp.evaluation.runner`), each planner renamed by
+the label given with its folder, plus a line per label saying where it came from.
+
+Numbers are never recomputed: the Table I / Table II layouts and the per-set table read the
+``aggregate`` summaries back from ``summary.csv`` (written with ``repr``-exact floats), and the
+POGEMA comparison reads the per-instance rows the runner wrote to ``pogema_comparison.csv``.
+So a single folder without a label reproduces the sections of its own ``table.md`` exactly.
+
+Labels (``FOLDER=LABEL``): a folder with one planner shows it as ``LABEL``; a folder with
+several planners shows each as ``LABEL/planner``; without a label the planner names stay.
+A label given to a centralised reference or a baseline (`tables.UNRANKED_PLANNERS`) stays
+unranked in Table I; a learned policy's label is ranked with the paper's rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cramp.evaluation import tables
+
+__all__ = [
+    "ReportError",
+    "RunOutput",
+    "Source",
+    "load_run",
+    "main",
+    "parse_source",
+    "read_summary",
+    "report_markdown",
+]
+
+SUMMARY = "summary.csv"
+POGEMA_ROWS = "pogema_comparison.csv"
+TABLE = "table.md"
+
+# summary.csv columns that hold text; every other column is a number (or empty).
+TEXT_COLUMNS = ("suite", "set_name", "planner", "collision_system", "checkpoint")
+REQUIRED_COLUMNS = ("suite", "set_name", "planner", "num_agents", "density", "max_steps",
+                    "collision_system", "episodes", "successes", "success_rate")
+POGEMA_KEYS = ("CSR", "ISR", "SoC", "makespan", "ep_length")
+
+# Lines of the runner's table.md that say what was run (runner._markdown).
+_POLICY_LINE = re.compile(r"^Policy: (?P<origin>.+) `(?P<path>.+)`\.$")
+_QUICK_LOOK_LINE = re.compile(r"^Quick look: the first (?P<limit>\d+) instances of every set\.$")
+
+
+class ReportError(ValueError):
+    """An output folder that cannot be read, or folders that cannot be combined."""
+
+
+@dataclass(frozen=True)
+class Source:
+    """One command-line argument: an evaluation output folder and its optional label."""
+
+    folder: Path
+    label: str | None = None
+
+
+@dataclass
+class RunOutput:
+    """What one evaluation output folder holds, as the report needs it.
+
+    ``rows`` are the ``summary.csv`` rows with numbers parsed back (ints stay ints, so counts
+    print as the runner printed them). ``pogema_rows`` are the ``pogema_comparison.csv`` rows
+    (``pogema_random`` only). ``policy_origin`` / ``limit`` come from ``table.md`` when it is
+    there ("the shipped default policy" or "checkpoint"; the quick-look instance limit).
+    """
+
+    folder: Path
+    suite: str
+    planners: list[str]
+    rows: list[dict[str, Any]]
+    checkpoint: str | None = None
+    policy_origin: str | None = None
+    limit: int | None = None
+    pogema_rows: list[dict[str, Any]] | None = None
+
+
+def parse_source(text: str) -> Source:
+    """``FOLDER`` or ``FOLDER=LABEL``. An argument that is itself an existing folder has no
+    label (so folder names that contain ``=``, as Hydra's sweep folders do, still work);
+    otherwise the text after the last ``=`` is the label."""
+    if Path(text).is_dir() or "=" not in text:
+        return Source(Path(text))
+    folder, _, label = text.rpartition("=")
+    if not folder:
+        raise ReportError(f"{text!r}: give FOLDER=LABEL, the folder is missing")
+    problem = _label_problem(label)
+    if problem:
+        raise ReportError(f"{text!r}: label {label!r} {problem}")
+    return Source(Path(folder), label)
+
+
+def _label_problem(label: str) -> str | None:
+    if not label.strip():
+        return "is empty"
+    if label != label.strip():
+        return "starts or ends with a space"
+    bad = [c for c in ("|", "`", "\n", "\r") if c in label]
+    if bad:
+        return f"contains {bad[0]!r}, which breaks the Markdown tables"
+    return None
+
+
+def _value(text: str) -> Any:
+    if text == "":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _read_csv(path: Path, text_columns: Sequence[str]) -> tuple[list[str], list[dict[str, Any]]]:
+    with open(path, encoding="utf-8", newline="") as handle:
+        reader = csv.DictReader(handle)
+        columns = list(reader.fieldnames or ())
+        rows = [
+            {key: (value if key in text_columns else _value(value)) for key, value in row.items()}
+            for row in reader
+        ]
+    return columns, rows
+
+
+def read_summary(folder: str | Path) -> list[dict[str, Any]]:
+    """``FOLDER/summary.csv`` as dict rows with numbers parsed back; raises `ReportError` naming
+    the file when it is missing, empty or lacks a column the tables need."""
+    path = Path(folder) / SUMMARY
+    if not path.is_file():
+        where = "is not a folder" if not Path(folder).is_dir() else f"has no {SUMMARY}"
+        raise ReportError(
+            f"{path}: missing ({folder} {where}; give output folders of python -m cramp.evaluate)"
+        )
+    columns, rows = _read_csv(path, TEXT_COLUMNS)
+    missing = [c for c in REQUIRED_COLUMNS if c not in columns]
+    if missing:
+        raise ReportError(f"{path}: missing columns {missing}")
+    if not rows:
+        raise ReportError(f"{path}: no rows")
+    for line, row in enumerate(rows, start=2):
+        for key in ("num_agents", "max_steps", "episodes", "successes"):
+            if not isinstance(row[key], int):
+                raise ReportError(f"{path}:{line}: {key} must be an integer, got {row[key]!r}")
+    return rows
+
+
+def _table_md_facts(folder: Path) -> tuple[str | None, str | None, int | None]:
+    """(policy origin, policy checkpoint, quick-look limit) from the runner's ``table.md``."""
+    path = folder / TABLE
+    if not path.is_file():
+        return None, None, None
+    origin = checkpoint = None
+    limit = None
+    # The facts sit above the first section; stop there so table cells are never read as facts.
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if line.startswith("## "):
+            break
+        if match := _POLICY_LINE.match(line):
+            origin, checkpoint = match["origin"], match["path"]
+        elif match := _QUICK_LOOK_LINE.match(line):
+            limit = int(match["limit"])
+    return origin, checkpoint, limit
+
+
+def load_run(folder: str | Path) -> RunOutput:
+    """Read one evaluation output folder (see the runner's module docstring for its files)."""
+    folder = Path(folder)
+    rows = read_summary(folder)
+    suites = sorted({row["suite"] for row in rows})
+    if len(suites) != 1:
+        raise ReportError(f"{folder / SUMMARY}: rows of several suites {suites}")
+    planners = list(dict.fromkeys(row["planner"] for row in rows))
+    origin, table_checkpoint, limit = _table_md_facts(folder)
+    # summary.csv names the checkpoint on planner=policy rows (newer runs); table.md always did.
+    recorded = {row["checkpoint"] for row in rows if row.get("checkpoint")}
+    if len(recorded) > 1:
+        raise ReportError(f"{folder / SUMMARY}: policy rows name several checkpoints {recorded}")
+    checkpoint = recorded.pop() if recorded else table_checkpoint
+    run = RunOutput(folder, suites[0], planners, rows, checkpoint, origin, limit)
+    if run.suite == "pogema_random":
+        path = folder / POGEMA_ROWS
+        if not path.is_file():
+            raise ReportError(
+                f"{path}: missing (the per-instance POGEMA rows that the runner writes for "
+                "suite pogema_random; the comparison table is built from them)"
+            )
+        columns, pogema_rows = _read_csv(path, ("map", "planner"))
+        missing = [c for c in ("map", "agents", "planner", *POGEMA_KEYS) if c not in columns]
+        if missing:
+            raise ReportError(f"{path}: missing columns {missing}")
+        run.pogema_rows = pogema_rows
+    return run
+
+
+def _shown_names(run: RunOutput, label: str | None) -> dict[str, str]:
+    """Planner name in the folder -> name in the report (see the module docstring)."""
+    if label is None:
+        return {p: p for p in run.planners}
+    if len(run.planners) == 1:
+        return {run.planners[0]: label}
+    return {p: f"{label}/{p}" for p in run.planners}
+
+
+@dataclass
+class _Entry:
+    """One measured row of the report: a planner of a folder under its shown name."""
+
+    name: str
+    planner: str
+    run: RunOutput
+
+
+def _entries(sources: Sequence[Source]) -> list[_Entry]:
+    if not sources:
+        raise ReportError("give at least one evaluation output folder")
+    runs = [(load_run(s.folder), s.label) for s in sources]
+    by_suite: dict[str, list[str]] = {}
+    for run, _ in runs:
+        by_suite.setdefault(run.suite, []).append(str(run.folder))
+    if len(by_suite) > 1:
+        listed = "; ".join(f"{suite}: {', '.join(folders)}" for suite, folders in by_suite.items())
+        raise ReportError(f"the folders are runs of different suites ({listed}); "
+                          "a report combines runs of one suite")
+    entries: list[_Entry] = []
+    origin_of: dict[str, Path] = {}
+    for run, label in runs:
+        for planner, name in _shown_names(run, label).items():
+            if name in origin_of:
+                raise ReportError(
+                    f"label {name!r} names planner {planner!r} of {run.folder} and a planner of "
+                    f"{origin_of[name]}; tell them apart with FOLDER=LABEL"
+                )
+            if name in tables.UNRANKED_PLANNERS and planner != name:
+                raise ReportError(
+                    f"label {name!r} (for planner {planner!r} of {run.folder}) is the name of a "
+                    "reference or baseline planner; choose another"
+                )
+            origin_of[name] = run.folder
+            entries.append(_Entry(name, planner, run))
+    _check_protocols(entries)
+    return entries
+
+
+def _check_protocols(entries: Sequence[_Entry]) -> None:
+    """A set must have been played under one protocol (step cap, collision rule) by all."""
+    seen: dict[str, tuple[tuple[int, str], Path]] = {}
+    for entry in entries:
+        for row in entry.run.rows:
+            protocol = (row["max_steps"], row["collision_system"])
+            first = seen.setdefault(row["set_name"], (protocol, entry.run.folder))
+            if first[0] != protocol:
+                raise ReportError(
+                    f"set {row['set_name']!r} ran with max_steps={first[0][0]}, "
+                    f"collision_system={first[0][1]} in {first[1]} but max_steps={protocol[0]}, "
+                    f"collision_system={protocol[1]} in {entry.run.folder}; "
+                    "the tables compare runs of one protocol"
+                )
+
+
+def _role(planner: str, suite: str) -> str:
+    ranked = suite == "table1"
+    if planner in tables.REFERENCE_PLANNERS:
+        return "centralised reference" + (", not ranked" if ranked else "")
+    if planner in tables.UNRANKED_PLANNERS:
+        return "baseline" + (", not ranked" if ranked else "")
+    return "learned policy" + (", ranked" if ranked else "")
+
+
+def _source_line(entry: _Entry) -> str:
+    run = entry.run
+    episodes = sum(row["episodes"] for row in run.rows if row["planner"] == entry.planner)
+    sets = sum(1 for row in run.rows if row["planner"] == entry.planner)
+    text = (f"- `{entry.name}` ({_role(entry.planner, run.suite)}): planner `{entry.planner}` "
+            f"of `{run.folder}`")
+    if entry.planner == "policy" and run.checkpoint:
+        origin = f"{run.policy_origin} " if run.policy_origin else "checkpoint "
+        text += f", {origin}`{run.checkpoint}`"
+    text += f"; {episodes} episodes in {sets} set{'s' if sets != 1 else ''}"
+    if run.limit is not None:
+        text += f" (quick look: the first {run.limit} instances of every set)"
+    return text + "."
+
+
+def _count_notes(entries: Sequence[_Entry]) -> list[str]:
+    """Sets whose episode count differs between the measured rows (e.g. one run had limit=)."""
+    counts: dict[str, dict[str, int]] = {}
+    for entry in entries:
+        for row in entry.run.rows:
+            if row["planner"] == entry.planner:
+                counts.setdefault(row["set_name"], {})[entry.name] = row["episodes"]
+    uneven = [name for name, per in counts.items() if len(set(per.values())) > 1]
+    if not uneven:
+        return []
+    where = "every set" if len(uneven) == len(counts) else f"sets {', '.join(uneven)}"
+    return [f"Note: the episode counts differ between the measured rows on {where}; "
+            "compare those rows with care.", ""]
+
+
+def _measured_rows(entries: Sequence[_Entry]) -> list[tuple[str, dict[str, Any]]]:
+    """(shown name, summary row) for every measured row, sets in first-seen order and, within a
+    set, planners in argument order (the runner's order for a single folder)."""
+    order: dict[str, int] = {}
+    found: list[tuple[int, int, str, dict[str, Any]]] = []
+    for position, entry in enumerate(entries):
+        for row in entry.run.rows:
+            if row["planner"] == entry.planner:
+                index = order.setdefault(row["set_name"], len(order))
+                found.append((index, position, entry.name, row))
+    found.sort(key=lambda item: (item[0], item[1]))
+    return [(name, row) for _, _, name, row in found]
+
+
+def _pogema_section(entries: Sequence[_Entry], names: list[str]) -> list[str]:
+    per_instance: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    for entry in entries:
+        for row in entry.run.pogema_rows or ():
+            if row["planner"] == entry.planner:
+                per_instance.setdefault((entry.name, int(row["agents"])), []).append(
+                    {"map": row["map"], **{key: row[key] for key in POGEMA_KEYS}}
+                )
+    return ["## POGEMA random maps, beside the published results", "",
+            tables.pogema_markdown(per_instance, names)]
+
+
+def report_markdown(sources: Sequence[Source]) -> str:
+    """The combined report of ``sources`` (see the module docstring) as Markdown."""
+    entries = _entries(sources)
+    suite = entries[0].run.suite
+    names = [entry.name for entry in entries]
+    parts = [f"# Evaluation report: suite `{suite}`, planners {', '.join(names)}", "",
+             "## Sources", "", *[_source_line(entry) for entry in entries], "",
+             *_count_notes(entries)]
+    rows = _measured_rows(entries)
+    if suite == "table1":
+        measured = {(name, r["num_agents"], r["density"]): r for name, r in rows}
+        unranked = {e.name for e in entries if e.planner in tables.UNRANKED_PLANNERS}
+        parts += ["## Paper Table I layout", "",
+                  tables.table1_markdown(measured, names, unranked=unranked)]
+    elif suite == "ablation":
+        measured = {(name, r["num_agents"]): r for name, r in rows}
+        parts += ["## Paper Table II layout", "", tables.ablation_markdown(measured, names)]
+    elif suite == "pogema_random":
+        parts += _pogema_section(entries, names)
+    parts += ["## Per set", "",
+              tables.sets_markdown((r["set_name"], name, r) for name, r in rows),
+              "SR: success rate; MS: makespan; (succ.): mean over successful episodes; "
+              "(all): mean over all episodes, failures at the cap.", ""]
+    return "\n".join(parts)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m cramp.report FOLDER[=LABEL] ... [--out FILE.md]``; exit 0, or 2 on bad
+    input (the message names the folder or file)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m cramp.report",
+        description="Put the tables of several python -m cramp.evaluate output folders (one "
+                    "suite) side by side, each planner renamed by its folder's label.",
+    )
+    parser.add_argument("sources", nargs="+", metavar="FOLDER[=LABEL]",
+                        help="an evaluation output folder; LABEL renames its planner "
+                             "(LABEL/planner when it holds several)")
+    parser.add_argument("--out", metavar="FILE.md", help="write the report here (default: print)")
+    args = parser.parse_args(argv)
+    try:
+        text = report_markdown([parse_source(s) for s in args.sources])
+    except ReportError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if args.out is None:
+        sys.stdout.write(text)
+    else:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text, encoding="utf-8")
+        print(f"wrote {out}")
+    return 0
