@@ -419,3 +419,17 @@ def test_pretrain_config_checks_mixture_extras():
     text = str(err.value)
     for key in ("pretrain.round_batches", "pretrain.init_from", "pretrain.mixture"):
         assert key in text
+
+
+def test_corrections_stop_when_asked():
+    modules = build_policy(TINY, ENV.num_agents)
+    polls = []
+
+    def stop_after_two() -> bool:
+        polls.append(1)
+        return len(polls) >= 2
+
+    batch = P.collect_corrections(modules.greedy_policy, ENV, TINY, 3, seed=1, planner="lacam",
+                                  time_limit=1.0, inflation=2.0, should_stop=stop_after_two)
+    assert batch.batch_size[1] == 2  # the steps labelled before the stop are kept
+    assert bool(batch.get(STEP_VALID)[:, 0].all())

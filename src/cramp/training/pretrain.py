@@ -452,10 +452,14 @@ def collect_corrections(
     planner: str,
     time_limit: float,
     inflation: float,
+    should_stop: Callable[[], bool] | None = None,
 ) -> TensorDictBase:
     """One DAgger round (Ross et al. 2011): the greedy policy plays ``num_episodes`` fresh
     random instances (at most ``env_cfg.max_steps`` steps); at every step the expert plans from
     the configuration the policy reached and its next joint action becomes the label.
+    ``should_stop`` is polled before every step: a round on a hard distribution (many agents,
+    the expert near its time limit on every state) can take many minutes, and a signal or the
+    phase's deadline must not wait for it; the steps labelled so far are returned.
 
     Behaviour cloning alone only ever sees the expert's own states; the states a slightly wrong
     policy drifts into (agents face to face, a follower that stopped) are where greedy episodes
@@ -473,7 +477,9 @@ def collect_corrections(
     live = np.ones(num_episodes, dtype=bool)
     steps, labels, valid = [], [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(env_cfg.max_steps):
+        for step in range(env_cfg.max_steps):
+            if step > 0 and should_stop is not None and should_stop():
+                break
             positions = td.get(keys.agent_key("position")).cpu().numpy()
             label, answered = _expert_first_actions(
                 instances, positions, planner, env_cfg.collision_system, time_limit, inflation
@@ -669,6 +675,7 @@ def run_pretraining(
             corrections = collect_corrections(
                 modules.greedy_policy, comp.env, cfg.model, pre.dagger_episodes,
                 seed + 1 + rounds, comp.planner, pre.dagger_time_limit, cfg.expert.inflation,
+                should_stop=out_of_time,
             )
         new = _split_by_length(corrections, max(1, pre.batch_episodes // 2))
         batches.extend(new)
