@@ -264,9 +264,9 @@ def test_mixture_trains_on_both_team_sizes_and_cycles_dagger(tmp_path, monkeypat
     played, cloned = [], []
     collect, clone = P.collect_corrections, P.behaviour_cloning
 
-    def record_collect(policy, env_cfg, model_cfg, episodes, seed, planner, *args):
+    def record_collect(policy, env_cfg, model_cfg, episodes, seed, planner, *args, **kwargs):
         played.append((env_cfg.num_agents, env_cfg.density, env_cfg.max_steps, planner))
-        batch = collect(policy, env_cfg, model_cfg, episodes, seed, planner, *args)
+        batch = collect(policy, env_cfg, model_cfg, episodes, seed, planner, *args, **kwargs)
         assert batch.get(EXPERT_ACTION).shape[-1] == env_cfg.num_agents
         return batch
 
