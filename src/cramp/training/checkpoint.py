@@ -154,6 +154,17 @@ def step_checkpoints(directory: Path) -> list[tuple[int, Path]]:
     return sorted(found, reverse=True)
 
 
+def sealed(payload: Mapping[str, Any]) -> dict[str, Any]:
+    """``payload`` with the format marker, the schema version and the content digest that
+    :func:`load` checks: the one place a file's body is made loadable (training checkpoints,
+    exported policies)."""
+    body = {k: v for k, v in payload.items() if k != "digest"}
+    body["format"] = FORMAT
+    body["schema_version"] = SCHEMA_VERSION
+    body["digest"] = payload_digest(body)
+    return body
+
+
 def save(directory: Path, payload: Mapping[str, Any], frames: int, keep_last: int) -> Path:
     """Write ``payload`` as ``directory/ckpt-<frames>.pt``, update ``latest.pt``, prune.
 
@@ -163,11 +174,7 @@ def save(directory: Path, payload: Mapping[str, Any], frames: int, keep_last: in
     if keep_last < 1:
         raise ValueError(f"keep_last must be >= 1, got {keep_last}")
     directory = Path(directory)
-    body = dict(payload)
-    body["format"] = FORMAT
-    body["schema_version"] = SCHEMA_VERSION
-    body.pop("digest", None)
-    body["digest"] = payload_digest(body)
+    body = sealed(payload)
     target = directory / step_file_name(frames)
     atomic_torch_save(body, target)
     _point_latest(directory, target)

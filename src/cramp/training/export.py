@@ -181,14 +181,11 @@ def export_policy(
         )
     cast = _cast_state(model, dtype, src)
     parameters = _parameter_count(config_yaml, cast, src)
-    body: dict[str, Any] = {
+    body = ckpt.sealed({
         "config_yaml": config_yaml,
         "model": cast,
         "provenance": _provenance(src, payload, cast, dtype, parameters, command, notes),
-        "format": ckpt.FORMAT,
-        "schema_version": ckpt.SCHEMA_VERSION,
-    }
-    body["digest"] = ckpt.payload_digest(body)
+    })
     # Measured in memory first, so an oversized export never replaces a good file at `out`.
     buffer = io.BytesIO()
     torch.save(body, buffer)
