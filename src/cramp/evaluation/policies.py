@@ -16,16 +16,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs import ExplorationType, Transform, TransformedEnv, set_exploration_type
-from torchrl.envs.utils import step_mdp
+from torchrl.envs import Transform, TransformedEnv
 
 from cramp.envs import EnvConfig, make_env
 from cramp.evaluation.config import BASELINE_POLICIES
 from cramp.evaluation.metrics import EpisodeRecord, episode_metrics, make_record
 from cramp.evaluation.protocol import InstanceSet
+from cramp.training.rollout import Policy, greedy_episodes
 
 __all__ = [
     "BASELINE_POLICIES",
@@ -39,9 +38,6 @@ __all__ = [
 ]
 
 GROUP = "agents"
-ACTION = (GROUP, "action")
-
-Policy = Callable[[TensorDictBase], Any]
 
 
 def stay_policy(td: TensorDictBase) -> torch.Tensor:
@@ -114,18 +110,6 @@ def baseline_provider(name: str, seed: int = 0) -> PolicyProvider:
     raise ValueError(f"unknown baseline policy {name!r}; choose one of {BASELINE_POLICIES}")
 
 
-def _actions(policy: Policy, td: TensorDictBase) -> torch.Tensor:
-    out = policy(td)
-    if isinstance(out, TensorDictBase):
-        out = out.get(ACTION)
-    if not isinstance(out, torch.Tensor):
-        raise TypeError(
-            "a policy must return int64[B, A] actions or a tensordict holding "
-            f"('agents', 'action'), got {type(out).__name__}"
-        )
-    return out.to(torch.int64)
-
-
 @torch.no_grad()
 def run_policy(
     policy: Policy,
@@ -142,10 +126,10 @@ def run_policy(
     ``max_steps`` steps under ``collision_system``; return one dict per instance.
 
     Each dict holds the `episode_metrics` of the instance plus ``paths`` (``int64[T+1, A, 2]``,
-    the executed positions) and ``runtime_s`` (the set's wall time divided by its size). An env
-    whose episode ended (all agents on their goals) is fed stay actions from then on, so its
-    counters and positions stay as they were at the end. ``progress`` is called with 1 after
-    every joint step.
+    the executed positions) and ``runtime_s`` (the set's wall time divided by its size). The
+    episodes are `cramp.training.rollout.greedy_episodes`, the loop the held-out evaluation of
+    training also runs, so both count the same way. ``progress`` is called with 1 after every
+    joint step (and with the remainder up to ``max_steps`` when all ended early).
     """
     instances = list(instances)
     if not instances:
@@ -162,44 +146,24 @@ def run_policy(
     )
     if transform is not None:
         env = TransformedEnv(env, transform)
-    num_envs, num_agents = len(instances), instances[0].num_agents
-    td = env.reset()
-    frames = np.empty((int(max_steps) + 1, num_envs, num_agents, 2), dtype=np.int64)
-    frames[0] = td.get((GROUP, "position")).cpu().numpy()
-    length = np.full(num_envs, int(max_steps), dtype=np.int64)
-    collisions = np.zeros((num_envs, 3), dtype=np.int64)
-    moves = np.zeros(num_envs, dtype=np.int64)
-    live = np.ones(num_envs, dtype=bool)
     steps_run = 0
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for step in range(1, int(max_steps) + 1):
-            actions = _actions(policy, td)
-            frozen = torch.as_tensor(~live, device=actions.device)
-            td.set(ACTION, torch.where(frozen.unsqueeze(-1), torch.zeros_like(actions), actions))
-            td = env.step(td)
-            nxt = td.get("next")
-            frames[step] = nxt.get((GROUP, "position")).cpu().numpy()
-            done = nxt.get("done").reshape(num_envs).cpu().numpy() & live
-            if done.any():
-                length[done] = step
-                collisions[done] = nxt.get("episode_collisions").cpu().numpy()[done]
-                moves[done] = nxt.get("episode_moves").reshape(num_envs).cpu().numpy()[done]
-                live &= ~done
-            steps_run = step
-            if progress is not None:
-                progress(1)
-            if not live.any():
-                break
-            td = step_mdp(td)
+
+    def on_step() -> None:
+        nonlocal steps_run
+        steps_run += 1
+        if progress is not None:
+            progress(1)
+
+    episodes = greedy_episodes(env, policy, int(max_steps), on_step=on_step)
     if progress is not None and steps_run < max_steps:
         progress(int(max_steps) - steps_run)
-    per_instance_s = (time.perf_counter() - began) / num_envs
+    per_instance_s = (time.perf_counter() - began) / len(instances)
     results = []
     for b, instance in enumerate(instances):
-        paths = frames[: length[b] + 1, b].copy()
+        paths = episodes.paths[: int(episodes.steps[b]) + 1, b].copy()
         metrics = episode_metrics(
             paths, instance.goals, int(max_steps),
-            collisions=collisions[b], non_stay_actions=int(moves[b]),
+            collisions=episodes.collisions[b], non_stay_actions=int(episodes.moves[b]),
         )
         metrics.update(paths=paths, runtime_s=per_instance_s)
         results.append(metrics)

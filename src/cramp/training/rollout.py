@@ -7,7 +7,9 @@ ignored, so a fixed instance set gives one result per instance.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -15,6 +17,10 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 GROUP = "agents"
+ACTION = (GROUP, "action")
+
+Policy = Callable[[TensorDictBase], Any]
+"""A TensorDict module writing ``("agents", "action")`` or a callable ``td -> int64[B, A]``."""
 
 
 @dataclass
@@ -48,10 +54,33 @@ class EpisodeResults:
         return out
 
 
+def act(policy: Policy, td: TensorDictBase) -> TensorDictBase:
+    """``td`` with ``("agents", "action")`` set by ``policy``: a module's output tensordict, or
+    the int64 actions a plain callable returned."""
+    out = policy(td)
+    if isinstance(out, TensorDictBase):
+        if ACTION not in out.keys(include_nested=True):
+            raise TypeError("a policy module must write ('agents', 'action') into the tensordict")
+        return out
+    if not isinstance(out, torch.Tensor):
+        raise TypeError(
+            "a policy must return int64[B, A] actions or a tensordict holding "
+            f"('agents', 'action'), got {type(out).__name__}"
+        )
+    td.set(ACTION, out.to(torch.int64))
+    return td
+
+
 @torch.no_grad()
-def greedy_episodes(env: EnvBase, policy: TensorDictBase, max_steps: int) -> EpisodeResults:
+def greedy_episodes(
+    env: EnvBase,
+    policy: Policy,
+    max_steps: int,
+    *,
+    on_step: Callable[[], None] | None = None,
+) -> EpisodeResults:
     """Run ``policy`` (deterministic) until every env finished its first episode or
-    ``max_steps`` steps passed."""
+    ``max_steps`` steps passed; ``on_step`` is called after every joint step."""
     num_envs = env.batch_size[0]
     td = env.reset()
     start = td.get((GROUP, "position")).cpu().numpy()
@@ -65,7 +94,7 @@ def greedy_episodes(env: EnvBase, policy: TensorDictBase, max_steps: int) -> Epi
     last = start.copy()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(max_steps):
-            td = policy(td)
+            td = act(policy, td)
             td, root = env.step_and_maybe_reset(td)
             nxt = td.get("next")
             done = nxt.get("done").reshape(num_envs).cpu().numpy()
@@ -81,6 +110,8 @@ def greedy_episodes(env: EnvBase, policy: TensorDictBase, max_steps: int) -> Epi
                 collisions[ending] = nxt.get("episode_collisions").cpu().numpy()[ending]
                 moves[ending] = nxt.get("episode_moves").reshape(num_envs).cpu().numpy()[ending]
                 finished |= ending
+            if on_step is not None:
+                on_step()
             if finished.all():
                 break
             td = root
