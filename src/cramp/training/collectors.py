@@ -72,25 +72,32 @@ def build_collector(
         storing_device="cpu",
     )
     if col.kind == "single":
-        make = env_factory(
-            cfg.env, cfg.model, col.envs_per_worker, derive_seed(cfg.seed, "env", 0, epoch),
-            cfg.expert,
-        )
+        make = _worker_env_factories(cfg, epoch, num_workers=1)[0]
         return Collector(make, policy, frames_per_batch=col.frames_per_batch, **common)
     _set_idle_timeout(col.timeout_s)
-    makers = [
-        env_factory(
-            cfg.env, cfg.model, col.envs_per_worker, derive_seed(cfg.seed, "env", w, epoch),
-            cfg.expert,
-        )
-        for w in range(col.num_workers)
-    ]
+    makers = _worker_env_factories(cfg, epoch)
     if col.kind == "sync":
         return MultiSyncCollector(
             makers, policy, frames_per_batch=col.frames_per_batch, cat_results="stack", **common
         )
     per_worker = col.envs_per_worker * col.steps_per_batch
     return MultiAsyncCollector(makers, policy, frames_per_batch=per_worker, **common)
+
+
+def _worker_env_factories(
+    cfg: TrainConfig, epoch: int, num_workers: int | None = None
+) -> list[Callable]:
+    """One env factory per worker (``collector.num_workers`` unless given), each with its own
+    seed stream ``derive_seed(seed, "env", worker, epoch)``."""
+    col = cfg.collector
+    count = col.num_workers if num_workers is None else num_workers
+    return [
+        env_factory(
+            cfg.env, cfg.model, col.envs_per_worker, derive_seed(cfg.seed, "env", w, epoch),
+            cfg.expert,
+        )
+        for w in range(count)
+    ]
 
 
 def _build_remote_collector(cfg: TrainConfig, policy: Callable, epoch: int):
@@ -101,13 +108,7 @@ def _build_remote_collector(cfg: TrainConfig, policy: Callable, epoch: int):
     col = cfg.collector
     tag = PolicyVersionTag(version=epoch)
     tagged = TensorDictSequential(policy, tag)
-    makers = [
-        env_factory(
-            cfg.env, cfg.model, col.envs_per_worker, derive_seed(cfg.seed, "env", w, epoch),
-            cfg.expert,
-        )
-        for w in range(col.num_workers)
-    ]
+    makers = _worker_env_factories(cfg, epoch)
     if col.kind == "ray":
         from cramp.training.ray_collection import build_ray_collector
 
