@@ -179,3 +179,16 @@ def test_any_garbage_is_a_checkpoint_error(tmp_path: Path) -> None:
         bad.write_bytes(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
         with pytest.raises(ckpt.CheckpointError, match="bad.pt"):
             ckpt.load(bad)
+
+
+def test_atomic_save_gives_the_umask_mode_not_mkstemps_0600(tmp_path: Path) -> None:
+    # Exported policies and checkpoints in shared folders must be readable like any other file.
+    old = os.umask(0o022)
+    try:
+        ckpt.atomic_torch_save({"x": 1}, tmp_path / "a.pt")
+        os.umask(0o077)
+        ckpt.atomic_torch_save({"x": 2}, tmp_path / "b.pt")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.pt").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "b.pt").stat().st_mode & 0o777 == 0o600

@@ -104,12 +104,21 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def _creation_mode() -> int:
+    """The mode ``open()`` would give a new file (0o666 less the umask): ``mkstemp`` creates
+    0o600, which would make exported policies unreadable to other users of a shared folder."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def atomic_torch_save(obj: Any, path: Path) -> None:
     """``torch.save`` to ``path`` so that readers see either the old file or the whole new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, _creation_mode())
         with os.fdopen(fd, "wb") as f:
             torch.save(obj, f)
             f.flush()
