@@ -433,3 +433,38 @@ def test_corrections_stop_when_asked():
                                   time_limit=1.0, inflation=2.0, should_stop=stop_after_two)
     assert batch.batch_size[1] == 2  # the steps labelled before the stop are kept
     assert bool(batch.get(STEP_VALID)[:, 0].all())
+
+
+
+def test_corrections_do_not_plan_for_finished_episodes(monkeypatch):
+    # Env 0 is solved by its first step; after its auto-reset it replays its start, which must
+    # cost no expert call (those steps are not labelled). Envs 1 and 2 stay unsolved.
+    import cramp.experts as experts
+    from cramp.evaluation.policies import goal_greedy_policy
+    from cramp.instances import Instance
+
+    grid = np.zeros((ENV.size, ENV.size), dtype=bool)
+    near = Instance(grid, [(0, 0), (2, 0), (4, 0)], [(0, 1), (2, 1), (4, 1)])
+    far = Instance(grid, [(0, 0), (2, 0), (4, 0)], [(7, 7), (6, 7), (5, 7)])
+    queue = [near, far, far]
+    monkeypatch.setattr("cramp.instances.random_instance", lambda *args: queue.pop(0))
+    calls = []
+    real = experts.demonstration
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(experts, "demonstration", counting)
+
+    def greedy(td):
+        td.set(("agents", "action"), goal_greedy_policy(td))
+        return td
+
+    env_cfg = dataclasses.replace(ENV, max_steps=6, density=0.0)
+    batch = P.collect_corrections(greedy, env_cfg, TINY, 3, seed=1, planner="lacam",
+                                  time_limit=1.0, inflation=2.0)
+    valid = batch.get(STEP_VALID).squeeze(-1)
+    assert valid[0].tolist() == [True, False, False, False, False, False]
+    assert bool(valid[1:].all())
+    assert len(calls) == 1 + 2 * 6  # env 0 once, envs 1 and 2 at every step

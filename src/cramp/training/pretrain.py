@@ -418,10 +418,11 @@ def behaviour_cloning(
 
 def _expert_first_actions(
     instances: Sequence[Any], positions: np.ndarray, planner: str, collision_system: str,
-    time_limit: float, inflation: float,
+    time_limit: float, inflation: float, live: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The expert's next joint action from each env's current configuration (``[B, A]``) and
-    whether the expert answered (``[B]``; a failure or time-out leaves the row unlabelled)."""
+    whether the expert answered (``[B]``; a failure or time-out leaves the row unlabelled).
+    Envs outside ``live`` (bool ``[B]``, default all) are not planned for and stay unanswered."""
     from cramp.experts import demonstration
     from cramp.instances import Instance
 
@@ -429,6 +430,8 @@ def _expert_first_actions(
     labels = np.zeros(positions.shape[:2], dtype=np.int64)
     answered = np.zeros(positions.shape[0], dtype=bool)
     for b, instance in enumerate(instances):
+        if live is not None and not live[b]:
+            continue
         here = positions[b]
         if np.array_equal(here, np.asarray(instance.goals)):
             answered[b] = True  # everyone on goal: staying is the expert's action
@@ -481,8 +484,11 @@ def collect_corrections(
             if step > 0 and should_stop is not None and should_stop():
                 break
             positions = td.get(keys.agent_key("position")).cpu().numpy()
+            # Envs whose episode ended were auto-reset and replay their start: their steps are
+            # not labelled (``valid``), so the expert, the round's main cost, skips them.
             label, answered = _expert_first_actions(
-                instances, positions, planner, env_cfg.collision_system, time_limit, inflation
+                instances, positions, planner, env_cfg.collision_system, time_limit, inflation,
+                live,
             )
             td = greedy_policy(td)
             stepped, td = env.step_and_maybe_reset(td)
