@@ -71,6 +71,32 @@ def act(policy: Policy, td: TensorDictBase) -> TensorDictBase:
     return td
 
 
+def act_on_live(policy: Policy, td: TensorDictBase, live: np.ndarray) -> TensorDictBase:
+    """`act` on the envs in ``live`` (bool ``[B]``) only; the others get zeros in every key the
+    policy writes (stay actions; their recurrent state is reset with their next episode).
+
+    Greedy episodes end at different steps while the batch keeps its size: a set with one slow
+    instance would otherwise pay the network's forward pass, nearly all of the cost, for every
+    finished env until the last one ends. The network treats envs independently (per-agent
+    encoder and LSTM, graph edges only inside an env), so the live envs' outputs are unchanged.
+    """
+    if live.all():
+        return act(policy, td)
+    index = torch.as_tensor(np.flatnonzero(live), device=td.device)
+    sub = act(policy, td[index])
+    before = set(td.keys(include_nested=True, leaves_only=True))
+    for key in sub.keys(include_nested=True, leaves_only=True):
+        value = sub.get(key)
+        if key in before and key != ACTION:
+            full = td.get(key).clone()  # inputs (and anything rewritten): keep the other rows
+        else:
+            full = torch.zeros((td.batch_size[0], *value.shape[1:]), dtype=value.dtype,
+                               device=value.device)
+        full[index] = value
+        td.set(key, full)
+    return td
+
+
 @torch.no_grad()
 def greedy_episodes(
     env: EnvBase,
@@ -94,7 +120,7 @@ def greedy_episodes(
     last = start.copy()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(max_steps):
-            td = act(policy, td)
+            td = act_on_live(policy, td, ~finished)
             td, root = env.step_and_maybe_reset(td)
             nxt = td.get("next")
             done = nxt.get("done").reshape(num_envs).cpu().numpy()
