@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import TransformedEnv
 
 from cramp.envs import make_env
@@ -20,7 +21,36 @@ def _instances() -> list[Instance]:
     return [Instance(grid, [(0, 0), (4, 0)], [(0, d), (4, d)]) for d in (1, 3, 6)]
 
 
+class _GreedyModule(TensorDictModuleBase):
+    """goal_greedy_policy as a TensorDict module, recording the batch sizes it is called with."""
+
+    in_keys = [("agents", "position"), ("agents", "goal"), ("agents", "action_mask")]
+    out_keys = [("agents", "action")]
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[int] = []
+
+    def forward(self, td):
+        self.seen.append(td.batch_size[0])
+        td.set(("agents", "action"), goal_greedy_policy(td))
+        return td
+
+
 def test_finished_envs_drop_out_of_the_policy_batch() -> None:
+    module = _GreedyModule()
+    env = make_env(instances=_instances(), max_steps=10, blocking="off")
+    result = greedy_episodes(env, module, 10)
+    seen = module.seen
+    assert result.success.tolist() == [True, True, True]
+    assert result.steps.tolist() == [1, 3, 6]
+    assert seen == [3, 2, 2, 1, 1, 1]
+    assert result.paths.shape == (7, 3, 2, 2)
+    # A finished env's rows repeat its final positions.
+    assert result.paths[-1, 0].tolist() == [[0, 1], [4, 1]]
+
+
+def test_plain_callables_always_get_the_whole_batch() -> None:
     seen = []
 
     def greedy(td):
@@ -29,12 +59,8 @@ def test_finished_envs_drop_out_of_the_policy_batch() -> None:
 
     env = make_env(instances=_instances(), max_steps=10, blocking="off")
     result = greedy_episodes(env, greedy, 10)
-    assert result.success.tolist() == [True, True, True]
     assert result.steps.tolist() == [1, 3, 6]
-    assert seen == [3, 2, 2, 1, 1, 1]
-    assert result.paths.shape == (7, 3, 2, 2)
-    # A finished env's rows repeat its final positions.
-    assert result.paths[-1, 0].tolist() == [[0, 1], [4, 1]]
+    assert seen == [3] * 6
 
 
 def test_act_on_live_matches_the_full_batch_on_the_live_envs() -> None:

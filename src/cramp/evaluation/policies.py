@@ -128,7 +128,9 @@ def run_policy(
     Each dict holds the `episode_metrics` of the instance plus ``paths`` (``int64[T+1, A, 2]``,
     the executed positions) and ``runtime_s`` (the set's wall time divided by its size). The
     episodes are `cramp.training.rollout.greedy_episodes`, the loop the held-out evaluation of
-    training also runs, so both count the same way. ``progress`` is called with 1 after every
+    training also runs, so both count the same way: a TensorDict-module policy is run only on
+    the envs still in their first episode, a plain callable on the whole batch every step
+    (``int64[B, A]``; finished envs' actions are ignored). ``progress`` is called with 1 after every
     joint step (and with the remainder up to ``max_steps`` when all ended early).
     """
     instances = list(instances)

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
 GROUP = "agents"
@@ -72,15 +73,18 @@ def act(policy: Policy, td: TensorDictBase) -> TensorDictBase:
 
 
 def act_on_live(policy: Policy, td: TensorDictBase, live: np.ndarray) -> TensorDictBase:
-    """`act` on the envs in ``live`` (bool ``[B]``) only; the others get zeros in every key the
-    policy writes (stay actions; their recurrent state is reset with their next episode).
+    """`act` on the envs in ``live`` (bool ``[B]``) only, for TensorDict-module policies (the
+    network); the others get zeros in every key the policy writes (stay actions; their recurrent
+    state is reset with their next episode). Plain callables always get the whole batch.
 
     Greedy episodes end at different steps while the batch keeps its size: a set with one slow
     instance would otherwise pay the network's forward pass, nearly all of the cost, for every
     finished env until the last one ends. The network treats envs independently (per-agent
     encoder and LSTM, graph edges only inside an env), so the live envs' outputs are unchanged.
     """
-    if live.all():
+    if live.all() or not isinstance(policy, TensorDictModuleBase):
+        # Plain callables (baselines, scripted test policies) keep the documented contract:
+        # they are called with the whole batch and return int64[B, A].
         return act(policy, td)
     index = torch.as_tensor(np.flatnonzero(live), device=td.device)
     sub = act(policy, td[index])
