@@ -76,3 +76,25 @@ def test_act_on_live_matches_the_full_batch_on_the_live_envs() -> None:
     for key in full.keys(include_nested=True, leaves_only=True):
         assert torch.equal(part.get(key)[[0, 2]], full.get(key)[[0, 2]]), key
     assert part.get(("agents", "action"))[1].eq(0).all()
+
+
+def test_a_policy_that_breaks_the_contract_gets_a_clear_error() -> None:
+    import pytest
+
+    env = make_env(instances=_instances(), max_steps=4, blocking="off")
+
+    def returns_a_list(td):
+        return [[0, 0]] * 3
+
+    with pytest.raises(TypeError, match=r"int64\[B, A\] actions .* got list"):
+        greedy_episodes(env, returns_a_list, 4)
+
+    class WritesNothing(TensorDictModuleBase):
+        in_keys = [("agents", "position")]
+        out_keys = [("agents", "action")]
+
+        def forward(self, td):
+            return td
+
+    with pytest.raises(TypeError, match=r"must write \('agents', 'action'\)"):
+        greedy_episodes(env, WritesNothing(), 4)
