@@ -4,6 +4,7 @@ on envs still in their first episode."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import TransformedEnv
@@ -79,8 +80,6 @@ def test_act_on_live_matches_the_full_batch_on_the_live_envs() -> None:
 
 
 def test_a_policy_that_breaks_the_contract_gets_a_clear_error() -> None:
-    import pytest
-
     env = make_env(instances=_instances(), max_steps=4, blocking="off")
 
     def returns_a_list(td):
