@@ -5,3 +5,6 @@ size: 20
 max_steps: 256
 density: 0.3
 num_agents: 8
+# The paper's four observation layers (true adds DHC's cost-to-go channels: 8 layers, and needs
+# model.observation_channels=8).
+heuristic_channels: false

@@ -1,4 +1,6 @@
 # Paper sizes (Paper III-B, III-F, Fig. 3): CNN -> 512, LSTM 512, GNN -> 128.
+# 4 = PRIMAL's view (the paper's); 8 needs env.heuristic_channels=true (cost-to-go channels).
+observation_channels: 4
 conv_channels: [128, 256]
 goal_embedding: 12
 feature_dim: 512

@@ -1,4 +1,6 @@
 # Smallest useful network: CI smoke runs and the resume test.
+# 4 = PRIMAL's view (the paper's); 8 needs env.heuristic_channels=true (cost-to-go channels).
+observation_channels: 4
 conv_channels: [8, 16]
 goal_embedding: 4
 feature_dim: 32

@@ -15,6 +15,8 @@ from typing import Any
 __all__ = [
     "BLOCKING_MODES",
     "COLLISION_SYSTEMS",
+    "HEURISTIC_CHANNELS",
+    "OBSERVATION_CHANNELS",
     "REWARD_TERMS",
     "EnvConfig",
     "RewardConfig",
@@ -26,6 +28,13 @@ COLLISION_SYSTEMS = ("priority", "soft")
 BLOCKING_MODES = ("all", "on_goal", "off")
 """``all``: label every agent (the paper's wording); ``on_goal``: only agents on their goal after
 the step (PRIMAL); ``off``: the label is always 0 and costs nothing."""
+
+OBSERVATION_CHANNELS = 4
+"""Channels of PRIMAL's observation (agents, own goal, visible agents' goals, obstacles)."""
+
+HEURISTIC_CHANNELS = 4
+"""Cost-to-go channels `EnvConfig.heuristic_channels` appends (one per move: up, down, left,
+right; DHC's heuristic maps)."""
 
 REWARD_TERMS = ("move", "collision", "stay", "team", "crowd")
 """Names of the reward components, in the order of the paper's reward vector R (Paper III-E)."""
@@ -97,6 +106,16 @@ class EnvConfig:
     ``(fov // 2, fov // 2)`` (rows ``r - fov//2 .. r - fov//2 + fov - 1``), so the default 10
     gives PRIMAL's window ``r-5 .. r+4``. ``max_neighbors`` caps the neighbour graph (Paper III-F).
     ``blocking_threshold`` is the detour length (steps) that makes an agent blocking.
+
+    ``heuristic_channels`` (default False: PRIMAL's / the paper's observation) adds DHC's four
+    cost-to-go channels: the observation becomes ``uint8[8, fov, fov]``, the four channels above
+    unchanged, then channel ``4 + k`` for move k in (up, down, left, right) = 1 at the window
+    cells (on the map, not an obstacle) from which move k shortens the BFS distance to the
+    agent's own goal (the neighbour in that direction is free, on the map, and one step
+    closer). The goal vector's magnitude is then divided by ``height + width`` of the agent's
+    map (so it lies in [0, 1)); its direction components are unchanged. Off, the
+    observation and the goal vector are exactly PRIMAL's. The network must be built for the
+    channel count (`observation_channels`; ``ModelConfig.observation_channels``).
     """
 
     max_steps: int = 256
@@ -105,7 +124,13 @@ class EnvConfig:
     max_neighbors: int = 8
     blocking: str = "all"
     blocking_threshold: int = 10
+    heuristic_channels: bool = False
     reward: RewardConfig = field(default_factory=RewardConfig)
+
+    @property
+    def observation_channels(self) -> int:
+        """Channels of the observation these rules produce: 4, or 8 with ``heuristic_channels``."""
+        return OBSERVATION_CHANNELS + (HEURISTIC_CHANNELS if self.heuristic_channels else 0)
 
     def problems(self) -> list[str]:
         """Every invalid field as one message each (empty when valid)."""
@@ -122,6 +147,8 @@ class EnvConfig:
             )
         if self.blocking not in BLOCKING_MODES:
             out.append(f"blocking must be one of {BLOCKING_MODES}, got {self.blocking!r}")
+        if not isinstance(self.heuristic_channels, bool):
+            out.append(f"heuristic_channels must be a bool, got {self.heuristic_channels!r}")
         if isinstance(self.reward, RewardConfig):
             out.extend(self.reward.problems())
         else:

@@ -12,8 +12,15 @@ Observation (PRIMAL's ``_observe``), ``uint8[4, fov, fov]`` with the agent at wi
   window border when they lie outside it;
 - channel 3: obstacles; cells off the map (or in the padding of a smaller map) are obstacles.
 
-Goal vector: ``float32 [dr/mag, dc/mag, mag]`` with ``dr = goal_row - row``,
-``dc = goal_col - col``, ``mag`` the Euclidean length; all zeros on the goal.
+With `heuristic_table` given (``EnvConfig.heuristic_channels``; DHC's heuristic maps) the
+observation is ``uint8[8, fov, fov]``: channels 0-3 as above, then channel ``4 + k`` for move k
+in (up, down, left, right) = 1 at the window cells (on the map, not an obstacle) from which
+move k shortens the BFS distance to the agent's own goal, 0 elsewhere (off the map, obstacles,
+the goal itself, cells that cannot reach the goal).
+
+Goal vector: ``float32 [dr/mag, dc/mag, mag / scale]`` with ``dr = goal_row - row``,
+``dc = goal_col - col``, ``mag`` the Euclidean length, ``scale`` 1 (PRIMAL's) or per env
+(``height + width`` of the map with the heuristic channels); all zeros on the goal.
 
 Validity (PRIMAL's ``_listNextValidActions``): stay is always valid; a move is valid iff its target
 is on the map, not an obstacle, not occupied by any agent now, and the move is not the reverse of
@@ -31,13 +38,19 @@ import functools
 import numba
 import numpy as np
 
+from cramp.distances import _bfs_into
+from cramp.envs.config import HEURISTIC_CHANNELS, OBSERVATION_CHANNELS
+
 __all__ = [
     "CHANNEL_AGENTS",
     "CHANNEL_GOAL",
+    "CHANNEL_HEURISTIC",
     "CHANNEL_NEIGHBOR_GOALS",
     "CHANNEL_OBSTACLES",
     "NUM_CHANNELS",
+    "NUM_HEURISTIC_CHANNELS",
     "REVERSE_ACTION",
+    "heuristic_table",
     "observe_agents",
     "crowd_window_fits",
     "pad_world",
@@ -49,7 +62,11 @@ CHANNEL_AGENTS = 0
 CHANNEL_GOAL = 1
 CHANNEL_NEIGHBOR_GOALS = 2
 CHANNEL_OBSTACLES = 3
-NUM_CHANNELS = 4
+NUM_CHANNELS = OBSERVATION_CHANNELS
+CHANNEL_HEURISTIC = NUM_CHANNELS
+"""First cost-to-go channel: channel ``CHANNEL_HEURISTIC + k`` is move k of (up, down, left,
+right), i.e. channel ``3 + action`` for actions 1..4."""
+NUM_HEURISTIC_CHANNELS = HEURISTIC_CHANNELS
 
 REVERSE_ACTION = np.array([-1, 2, 1, 4, 3], dtype=np.int64)
 """``REVERSE_ACTION[a]`` undoes action a (up<->down, left<->right); stay has no reverse."""
@@ -149,6 +166,67 @@ def wall_windows(
     return out
 
 
+@numba.njit(cache=True, boundscheck=False)
+def _heuristic_kernel(
+    obstacles: np.ndarray, goals: np.ndarray, env_mask: np.ndarray, out: np.ndarray
+) -> None:
+    num_envs, num_agents = goals.shape[0], goals.shape[1]
+    height, width = obstacles.shape[1], obstacles.shape[2]
+    distance = np.empty((height, width), dtype=np.int32)
+    queue = np.empty(height * width, dtype=np.int64)
+    for b in range(num_envs):
+        if not env_mask[b]:
+            continue
+        grid = obstacles[b]
+        for i in range(num_agents):
+            distance[:, :] = -1
+            # The distance to the goal of every cell is the BFS distance from the goal (moves
+            # are reversible); obstacles and cells cut off from the goal stay -1.
+            _bfs_into(grid, goals[b, i, 0], goals[b, i, 1], distance, queue)
+            for r in range(height):
+                for c in range(width):
+                    d = distance[r, c]
+                    bits = 0
+                    if d > 0:  # free, reachable, not the goal: some move gets one step closer
+                        closer = d - 1
+                        if r > 0 and distance[r - 1, c] == closer:
+                            bits |= 1
+                        if r + 1 < height and distance[r + 1, c] == closer:
+                            bits |= 2
+                        if c > 0 and distance[r, c - 1] == closer:
+                            bits |= 4
+                        if c + 1 < width and distance[r, c + 1] == closer:
+                            bits |= 8
+                    out[b, i, r, c] = bits
+
+
+def heuristic_table(
+    obstacles: np.ndarray,
+    goals: np.ndarray,
+    env_mask: np.ndarray | None = None,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """Cost-to-go moves of every agent at every cell, ``uint8[B, A, H, W]``: bit k (0 up,
+    1 down, 2 left, 3 right) is set where that move shortens the BFS distance to the agent's
+    goal (the neighbour is on the map, free, and exactly one step closer).
+
+    ``obstacles bool[B, H, W]`` is the padded map buffer (cells beyond a smaller map are
+    obstacles), ``goals int64[B, A, 2]``. Goals are fixed for an episode, so this is built at
+    reset, one BFS per agent, for the envs in ``env_mask`` (into ``out`` when given), all in one
+    compiled call; `observe_agents` then reads each agent's window of it. Obstacles, cells that
+    cannot reach the goal and the goal itself hold 0.
+    """
+    obstacles = np.ascontiguousarray(obstacles, dtype=np.bool_)
+    goals = np.ascontiguousarray(goals, dtype=np.int64)
+    num_envs, height, width = obstacles.shape
+    if out is None:
+        out = np.zeros((num_envs, goals.shape[1], height, width), dtype=np.uint8)
+    if env_mask is None:
+        env_mask = np.ones(num_envs, dtype=np.bool_)
+    _heuristic_kernel(obstacles, goals, np.ascontiguousarray(env_mask, dtype=np.bool_), out)
+    return out
+
+
 def ring_order(fov: int) -> tuple[np.ndarray, np.ndarray]:
     """Window cells sorted by squared distance from the agent's cell (ties by cell index):
     ``(cell int64[fov*fov], d2 int64[fov*fov])`` with ``cell = wr * fov + wc``.
@@ -197,6 +275,8 @@ def _observe_kernel(
     reverse: np.ndarray,
     ring_cell: np.ndarray,
     ring_d2: np.ndarray,
+    heuristic: np.ndarray,
+    goal_scale: np.ndarray,
     observation: np.ndarray,
     goal_vector: np.ndarray,
     action_mask: np.ndarray,
@@ -209,6 +289,8 @@ def _observe_kernel(
     """Writes every element of every output (they may come from ``np.empty``).
 
     All arrays are C-contiguous and read through flat views, so each access is one offset.
+    ``heuristic`` is the `heuristic_table` (``observation`` then has the cost-to-go channels)
+    or has no envs; ``goal_scale[b]`` divides env b's goal-vector magnitude.
     """
     num_envs, num_agents = positions.shape[0], positions.shape[1]
     padded_height, padded_width = walls.shape[1], walls.shape[2]
@@ -217,9 +299,15 @@ def _observe_kernel(
     plane = fov * fov
     half = fov // 2
     n = max_neighbors
-    # An agent's record (4 planes) is 4 * plane bytes, so it is cleared as plane 4-byte words;
-    # the obstacle plane comes from the per-episode table as words too when fov is even (every
-    # plane then starts on a word boundary), 4x fewer stores than bytes.
+    channels = observation.shape[2]
+    use_heuristic = heuristic.shape[0] > 0
+    heuristic_height, heuristic_width = heuristic.shape[2], heuristic.shape[3]
+    heuristic_flat = heuristic.reshape(-1)
+    # An agent's record (4 or 8 planes) is channels * plane bytes, so it is cleared as
+    # channels * plane / 4 4-byte words; the obstacle plane comes from the per-episode table as
+    # words too when fov is even (every plane then starts on a word boundary), 4x fewer stores
+    # than bytes.
+    record_words = channels * plane // 4
     use_windows = windows.shape[1] > 0
     obs_words = observation.reshape(-1).view(np.uint32)
     window_words = windows.reshape(-1)
@@ -265,9 +353,9 @@ def _observe_kernel(
             col = position_flat[_u(2 * agent + 1)]
             top = row - half  # map coordinates of the window's top-left cell
             left = col - half
-            obs_base = agent * NUM_CHANNELS * plane
+            obs_base = agent * channels * plane
             first_word = obs_base // 4
-            for k in range(plane):
+            for k in range(record_words):
                 obs_words[_u(first_word + k)] = 0
             walls_out = obs_base + CHANNEL_OBSTACLES * plane
             if use_windows:
@@ -344,7 +432,7 @@ def _observe_kernel(
                 magnitude = np.sqrt(d_row * d_row + d_col * d_col)
                 goal_vector_flat[_u(vector)] = d_row / magnitude
                 goal_vector_flat[_u(vector + 1)] = d_col / magnitude
-                goal_vector_flat[_u(vector + 2)] = magnitude
+                goal_vector_flat[_u(vector + 2)] = magnitude / goal_scale[b]
             else:
                 goal_vector_flat[_u(vector)] = 0.0
                 goal_vector_flat[_u(vector + 1)] = 0.0
@@ -360,6 +448,26 @@ def _observe_kernel(
                     (a != forbidden) & (wall_flat[target] == 0) & (occ_flat[target] < 0)
                 )
 
+            if use_heuristic:
+                # The window part that lies on the table (the rest stays 0 from the clear);
+                # one byte of move bits per cell, spread over the four cost-to-go planes.
+                row_from = max(top, 0)
+                row_to = min(top + fov, heuristic_height)
+                col_from = max(left, 0)
+                col_to = min(left + fov, heuristic_width)
+                table = agent * heuristic_height * heuristic_width
+                out0 = obs_base + CHANNEL_HEURISTIC * plane
+                for map_row in range(row_from, row_to):
+                    src = table + map_row * heuristic_width
+                    dst = out0 + (map_row - top) * fov - left
+                    for map_col in range(col_from, col_to):
+                        bits = heuristic_flat[_u(src + map_col)]
+                        at = dst + map_col
+                        obs_flat[_u(at)] = bits & 1
+                        obs_flat[_u(at + plane)] = (bits >> 1) & 1
+                        obs_flat[_u(at + 2 * plane)] = (bits >> 2) & 1
+                        obs_flat[_u(at + 3 * plane)] = bits >> 3
+
 
 def observe_agents(
     walls: np.ndarray,
@@ -373,6 +481,8 @@ def observe_agents(
     windows: np.ndarray | None = None,
     crowd_free: np.ndarray | None = None,
     crowd_window: int = 0,
+    heuristic: np.ndarray | None = None,
+    goal_scale: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Observations, goal vectors, validity masks and neighbour graph of every agent.
 
@@ -381,8 +491,11 @@ def observe_agents(
     (0 after a reset), optionally the `wall_windows` table of the same walls (faster), and
     optionally ``crowd_free`` (`crowd.window_free_cells` for ``crowd_window``, which must fit in
     the observation window) to also return ``crowd_density float64[B, A]`` (the agents it
-    counts are the ones this scan finds anyway). Returns freshly allocated arrays:
-    ``observation uint8[B, A, 4, fov, fov]``, ``goal_vector float32[B, A, 3]``,
+    counts are the ones this scan finds anyway). ``heuristic`` (the `heuristic_table` of the
+    same maps and goals) adds the four cost-to-go channels; ``goal_scale float64[B]`` divides
+    the goal-vector magnitude of each env (default 1: unchanged). Returns freshly allocated
+    arrays: ``observation uint8[B, A, C, fov, fov]`` (C = 4, or 8 with ``heuristic``),
+    ``goal_vector float32[B, A, 3]``,
     ``action_mask bool[B, A, 5]``, ``neighbor_index int64[B, A, N]``,
     ``neighbor_offset int64[B, A, N, 2]``, ``neighbor_weight float32[B, A, N]``,
     ``neighbor_mask bool[B, A, N]``.
@@ -400,11 +513,27 @@ def observe_agents(
     elif not crowd_window_fits(crowd_window, fov):
         raise ValueError(f"crowd window {crowd_window} does not fit in the {fov}x{fov} view")
     density = np.empty((num_envs, num_agents) if crowd_window else (0, 0), dtype=np.float64)
+    channels = NUM_CHANNELS
+    if heuristic is None:
+        heuristic = np.zeros((0, 0, 0, 0), dtype=np.uint8)
+    else:
+        heuristic = np.ascontiguousarray(heuristic, dtype=np.uint8)
+        want = (num_envs, num_agents, walls.shape[1] - 2 * margin, walls.shape[2] - 2 * margin)
+        if heuristic.shape != want:
+            raise ValueError(
+                f"heuristic table must have shape [B, A, H, W] = {list(want)} (the map buffer "
+                f"of walls), got {list(heuristic.shape)}"
+            )
+        channels += NUM_HEURISTIC_CHANNELS
+    if goal_scale is None:
+        goal_scale = np.ones(num_envs, dtype=np.float64)
+    else:
+        goal_scale = np.ascontiguousarray(goal_scale, dtype=np.float64).reshape(num_envs)
     n = int(max_neighbors)
     ring_cell, ring_d2 = ring_order(fov)
     # Uninitialised on purpose: the kernel writes every element (saves a zero-fill pass).
     out = {
-        "observation": np.empty((num_envs, num_agents, NUM_CHANNELS, fov, fov), dtype=np.uint8),
+        "observation": np.empty((num_envs, num_agents, channels, fov, fov), dtype=np.uint8),
         "goal_vector": np.empty((num_envs, num_agents, 3), dtype=np.float32),
         "action_mask": np.empty((num_envs, num_agents, 5), dtype=np.bool_),
         "neighbor_index": np.empty((num_envs, num_agents, n), dtype=np.int64),
@@ -418,7 +547,7 @@ def observe_agents(
         np.ascontiguousarray(positions, dtype=np.int64),
         np.ascontiguousarray(goals, dtype=np.int64),
         np.ascontiguousarray(prev_action, dtype=np.int64), int(fov), n,
-        _DROW, _DCOL, REVERSE_ACTION, ring_cell, ring_d2,
+        _DROW, _DCOL, REVERSE_ACTION, ring_cell, ring_d2, heuristic, goal_scale,
         out["observation"], out["goal_vector"], out["action_mask"], out["neighbor_index"],
         out["neighbor_offset"], out["neighbor_weight"], out["neighbor_mask"], density,
     )

@@ -20,7 +20,7 @@ from cramp.envs import rules
 from cramp.envs.blocking import blocking_labels
 from cramp.envs.config import REWARD_TERMS, EnvConfig
 from cramp.envs.crowd import crowd_density, crowd_zeta, window_free_cells
-from cramp.envs.observe import crowd_window_fits, observe_agents, wall_windows
+from cramp.envs.observe import crowd_window_fits, heuristic_table, observe_agents, wall_windows
 from cramp.envs.samplers import InstanceSampler, env_rng
 
 __all__ = ["GridWorld"]
@@ -176,6 +176,9 @@ class GridWorld:
         self.blocking = np.zeros((b, a), dtype=np.float32)
         self.instances: list = [None] * b
         self.windows: np.ndarray | None = None
+        # Cost-to-go move bits of every agent at every cell (`observe.heuristic_table`), built
+        # at reset when the rules ask for the heuristic channels; None otherwise.
+        self.heuristic: np.ndarray | None = None
         reward = self.config.reward
         self._weights = np.array(
             [reward.move, reward.collision, reward.stay_off_goal, reward.stay_on_goal,
@@ -273,9 +276,16 @@ class GridWorld:
         return out
 
     def _refresh_tables(self, mask: np.ndarray | None) -> None:
-        """Rebuild the per-episode tables (obstacle windows, crowd-window free cells) for the
-        envs in ``mask`` (all, and re-allocate, when None: the padded maps changed size)."""
+        """Rebuild the per-episode tables (obstacle windows, crowd-window free cells, the
+        cost-to-go moves) for the envs in ``mask`` (all, and re-allocate, when None: the padded
+        maps changed size)."""
         config = self.config
+        if config.heuristic_channels:
+            # Goals are fixed for an episode: one BFS per agent here, none per step.
+            if mask is None or self.heuristic is None:
+                self.heuristic = heuristic_table(self.obstacles, self.goals)
+            else:
+                heuristic_table(self.obstacles, self.goals, env_mask=mask, out=self.heuristic)
         window = config.reward.crowd_window
         if crowd_window_fits(window, config.fov):
             if mask is None or self.crowd_free is None:
@@ -343,10 +353,15 @@ class GridWorld:
         """Observations, masks, neighbour graph and crowd density of the current state."""
         config = self.config
         window = config.reward.crowd_window
+        scale = None
+        if config.heuristic_channels:
+            # With the cost-to-go channels the goal distance is normalised by the map's size.
+            scale = (self.heights + self.widths).astype(np.float64)
         out = observe_agents(
             self.walls, self.occupancy, self.margin, self.positions, self.goals,
             self.prev_action, config.fov, config.max_neighbors, self.windows,
             self.crowd_free, window if self.crowd_free is not None else 0,
+            self.heuristic, scale,
         )
         density = out.pop("crowd_density", None)
         if density is None:  # crowd window wider than the view: count it separately

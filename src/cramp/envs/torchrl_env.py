@@ -22,7 +22,6 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from cramp.envs.config import REWARD_TERMS, EnvConfig
-from cramp.envs.observe import NUM_CHANNELS
 from cramp.envs.samplers import FixedInstances, InstanceSampler, RandomInstances
 from cramp.envs.simulator import GridWorld
 
@@ -55,6 +54,7 @@ class CrampEnv(EnvBase):
         a = self.num_agents
         config = self.world.config
         fov, n = config.fov, config.max_neighbors
+        channels = config.observation_channels  # 4, or 8 with the cost-to-go channels
 
         def flag(*shape: int) -> Categorical:
             return Categorical(2, shape=shape, dtype=torch.bool)
@@ -66,7 +66,7 @@ class CrampEnv(EnvBase):
             return Unbounded(shape=shape, dtype=torch.int64)
 
         agents = Composite(
-            observation=Bounded(0, 1, shape=(a, NUM_CHANNELS, fov, fov), dtype=torch.uint8),
+            observation=Bounded(0, 1, shape=(a, channels, fov, fov), dtype=torch.uint8),
             goal_vector=real(a, 3),
             action_mask=Binary(n=5, shape=(a, 5), dtype=torch.bool),
             position=integer(a, 2),

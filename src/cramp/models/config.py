@@ -10,7 +10,10 @@ from dataclasses import dataclass
 
 __all__ = ["ModelConfig", "MODEL_PRESETS", "model_preset"]
 
-_POSITIVE_INTS = ("goal_embedding", "feature_dim", "lstm_hidden", "lstm_layers", "gnn_hops")
+_POSITIVE_INTS = (
+    "observation_channels", "goal_embedding", "feature_dim", "lstm_hidden", "lstm_layers",
+    "gnn_hops",
+)
 
 
 @dataclass
@@ -18,6 +21,9 @@ class ModelConfig:
     """Sizes of the CNN -> LSTM -> GNN -> heads stack.
 
     Attributes:
+        observation_channels: channels of the env's observation the CNN reads: 4 (PRIMAL's
+            view, the paper's) or 8 with the env's cost-to-go channels
+            (``EnvConfig.heuristic_channels``; the training config reports a mismatch).
         conv_channels: output channels of the two [Conv-Conv-Conv-ReLU-MaxPool] blocks.
         goal_embedding: width of the small FC that encodes the goal vector before the merge.
         feature_dim: the merged per-agent feature vector (512 in the paper); it feeds the LSTM
@@ -33,6 +39,7 @@ class ModelConfig:
             does not: its argmax may pick an invalid move, which then just fails).
     """
 
+    observation_channels: int = 4
     conv_channels: tuple[int, int] = (16, 32)
     goal_embedding: int = 12
     feature_dim: int = 128

@@ -2,6 +2,8 @@
 
 Paper III-B / Fig. 3: two blocks of [Conv2D-Conv2D-Conv2D-ReLU-MaxPool], output merged with the
 goal vector into the feature vector (512 in the paper) that feeds both the LSTM and the GNN.
+The view has 4 channels (PRIMAL's, the paper's) or 8 with the env's cost-to-go channels
+(``EnvConfig.heuristic_channels``, ``ModelConfig.observation_channels = 8``).
 """
 
 from __future__ import annotations
@@ -29,18 +31,25 @@ def _conv_block(in_channels: int, out_channels: int) -> nn.Sequential:
 
 
 class ObservationEncoder(nn.Module):
-    """``(observation uint8 [*B, 4, 10, 10], goal_vector [*B, 3]) -> features [*B, feature_dim]``.
+    """``(observation uint8 [*B, C, 10, 10], goal_vector [*B, 3]) -> features [*B, feature_dim]``.
 
-    Works for any leading batch dims. The uint8 observation is converted to float here so the
-    collected batches stay 4x smaller than float32 frames.
+    ``C = observation_channels`` (`ModelConfig.observation_channels`): 4, PRIMAL's view
+    (``OBSERVATION_SHAPE``), or 8 with the env's cost-to-go channels. Works for any leading batch
+    dims. The uint8 observation is converted to float here so the collected batches stay 4x
+    smaller than float32 frames.
     """
 
     def __init__(
-        self, conv_channels: tuple[int, int], goal_embedding: int, feature_dim: int
+        self,
+        conv_channels: tuple[int, int],
+        goal_embedding: int,
+        feature_dim: int,
+        observation_channels: int = OBSERVATION_SHAPE[0],
     ) -> None:
         super().__init__()
         c1, c2 = conv_channels
-        self.cnn = nn.Sequential(_conv_block(OBSERVATION_SHAPE[0], c1), _conv_block(c1, c2))
+        self.observation_shape = (int(observation_channels), *OBSERVATION_SHAPE[1:])
+        self.cnn = nn.Sequential(_conv_block(self.observation_shape[0], c1), _conv_block(c1, c2))
         # 10x10 -> pool -> 5x5 -> pool -> 2x2
         side = OBSERVATION_SHAPE[1] // 2 // 2
         self.goal = nn.Sequential(nn.Linear(GOAL_VECTOR_SIZE, goal_embedding), nn.ReLU())
@@ -49,13 +58,15 @@ class ObservationEncoder(nn.Module):
         )
 
     def forward(self, observation: torch.Tensor, goal_vector: torch.Tensor) -> torch.Tensor:
-        if observation.shape[-3:] != OBSERVATION_SHAPE:
+        shape = self.observation_shape
+        if observation.shape[-3:] != shape:
             raise ValueError(
-                f"ObservationEncoder: observation must end in {OBSERVATION_SHAPE}, "
-                f"got shape {tuple(observation.shape)}"
+                f"ObservationEncoder: observation must end in {shape}, got shape "
+                f"{tuple(observation.shape)} (model.observation_channels must match the env's "
+                "channels: 4, or 8 with env.heuristic_channels)"
             )
         lead = observation.shape[:-3]
-        frames = observation.reshape(-1, *OBSERVATION_SHAPE).to(torch.float32)
+        frames = observation.reshape(-1, *shape).to(torch.float32)
         conv = self.cnn(frames).flatten(1)
         goal = self.goal(goal_vector.reshape(-1, GOAL_VECTOR_SIZE).to(torch.float32))
         return self.merge(torch.cat([conv, goal], dim=-1)).reshape(*lead, -1)

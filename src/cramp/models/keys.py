@@ -16,7 +16,7 @@ def agent_key(name: str) -> tuple[str, str]:
 
 
 # Env inputs.
-OBSERVATION = agent_key("observation")  # uint8 [*B, A, 4, 10, 10]
+OBSERVATION = agent_key("observation")  # uint8 [*B, A, C, 10, 10], C = 4 (8: cost-to-go)
 GOAL_VECTOR = agent_key("goal_vector")  # float32 [*B, A, 3]
 ACTION_MASK = agent_key("action_mask")  # bool [*B, A, 5]
 NEIGHBOR_INDEX = agent_key("neighbor_index")  # int64 [*B, A, N], -1 = padding
@@ -44,5 +44,6 @@ ACTION = agent_key("action")
 ACTION_LOG_PROB = agent_key("action_log_prob")
 
 NUM_ACTIONS = 5
+# The default (PRIMAL's) view; its channel count is ModelConfig.observation_channels (4 or 8).
 OBSERVATION_SHAPE = (4, 10, 10)
 GOAL_VECTOR_SIZE = 3

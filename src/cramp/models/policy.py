@@ -45,6 +45,8 @@ class CrampModules:
         greedy_policy: evaluation policy, argmax of the logits (masked when
             ``greedy_valid_only``); keeps ``action`` and the next recurrent state.
         network: ``nn.ModuleDict`` of all parameters (``state_dict`` / optimiser).
+        logits_head: embedding -> ``("agents","logits")`` (head only; the actor's module),
+            for execution layers that decode the logits themselves (`cramp.policy`).
     """
 
     trunk: TensorDictSequential
@@ -55,11 +57,13 @@ class CrampModules:
     policy: TensorDictSequential
     greedy_policy: TensorDictSequential
     network: nn.ModuleDict
+    logits_head: TensorDictModule
 
 
 def _build_trunk(cfg: ModelConfig) -> tuple[TensorDictSequential, int]:
     encoder = TensorDictModule(
-        ObservationEncoder(cfg.conv_channels, cfg.goal_embedding, cfg.feature_dim),
+        ObservationEncoder(cfg.conv_channels, cfg.goal_embedding, cfg.feature_dim,
+                           observation_channels=cfg.observation_channels),
         in_keys=[keys.OBSERVATION, keys.GOAL_VECTOR],
         out_keys=[keys.FEATURES],
     )
@@ -168,4 +172,5 @@ def build_policy(
         policy=policy,
         greedy_policy=greedy_policy,
         network=network,
+        logits_head=logits_head,
     )

@@ -693,6 +693,7 @@ def config_problems(cfg: TrainConfig) -> list[str]:
                 f"optim.num_minibatches ({mb}) exceeds the {sequences} sequences in one batch "
                 "(minibatches are groups of whole sequences)"
             )
+    out.extend(_observation_channel_problems(cfg))
     if cfg.optim.lr_schedule != "constant" and cfg.total_frames == 0:
         out.append(f"optim.lr_schedule={cfg.optim.lr_schedule!r} needs total_frames > 0")
     ev = cfg.eval
@@ -705,6 +706,25 @@ def config_problems(cfg: TrainConfig) -> list[str]:
     if ev.density is not None and (not _is_number(ev.density) or not 0 <= ev.density < 1):
         out.append(f"eval.density must be null or in [0, 1), got {ev.density!r}")
     return out
+
+
+def _observation_channel_problems(cfg: TrainConfig) -> list[str]:
+    """The network must read as many observation channels as the env writes: 4, or 8 with
+    ``env.heuristic_channels``. Both keys are set by hand (nothing is derived), so a run never
+    silently trains a different network than its config file says."""
+    flag = cfg.env.heuristic_channels
+    channels = cfg.model.observation_channels
+    if not isinstance(flag, bool) or not _is_int(channels):
+        return []  # reported by the groups' own checks
+    want = cfg.env.observation_channels
+    if channels == want:
+        return []
+    return [
+        f"model.observation_channels ({channels}) does not match env.heuristic_channels "
+        f"({str(flag).lower()}): the env's observation has {want} channels, so set "
+        f"model.observation_channels={want}"
+        + ("" if flag else " or env.heuristic_channels=true")
+    ]
 
 
 def build_config(raw: Mapping[str, Any] | Any) -> TrainConfig:
