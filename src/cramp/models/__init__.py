@@ -14,8 +14,9 @@ Interface (what the training pipeline uses)::
     m.trunk, m.actor, m.value_head, m.aux_heads   # the pieces cramp.objectives.CrampLoss needs
     m.network         # nn.ModuleDict holding every parameter once (state_dict, optimiser)
 
-Inputs (under "agents", batch [*B, A]): observation uint8 [4,10,10] (8 with env.heuristic_channels), goal_vector [3],
-action_mask bool [5], neighbor_index/offset/mask; root is_init [*B, 1] from InitTracker;
+Inputs (under "agents", batch [*B, A]): observation uint8 [4,10,10] ([8,10,10] with
+env.heuristic_channels), goal_vector [3], action_mask bool [5], neighbor_index/offset/mask;
+root is_init [*B, 1] from InitTracker;
 recurrent_state_h/_c [A, layers, hidden] from the primer. Outputs under "agents": logits [5],
 state_value [1], valid_logits [5], block_logits [1], action, action_log_prob. Losses and value
 estimators run the modules inside ``torchrl.modules.set_recurrent_mode(True)`` on [*B, T]
