@@ -198,8 +198,13 @@ def _prepare(
     keys: np.ndarray,
     rng: np.ndarray,
     swap: bool,
+    preset: bool,
 ) -> None:
     """Set up ``agent``'s frame: sorted candidates and, with ``swap``, the swap decision.
+
+    With ``preset`` the caller has already written the agent's candidates, best first, into
+    ``candidates[agent, :candidate_count[agent]]`` (CS-PIBT, `cramp.experts.shield`): they are
+    kept as they are and only the agent's cursor ``candidate_next`` is rewound.
 
     The swap technique (Okumura, IJCAI 2023, "Improving LaCAM", Sec. "PIBT with swap") handles
     two agents meeting head-on in a corridor, where plain PIBT pushes the weaker one back and
@@ -207,18 +212,21 @@ def _prepare(
     can, the agent reverses its preference order (backs away) and has the other agent follow
     into its cell, so the two reach the branch and pass.
     """
-    _fill_candidates(
-        agent,
-        current,
-        neighbors,
-        degree,
-        distance,
-        candidates,
-        candidate_count,
-        candidate_next,
-        keys,
-        rng,
-    )
+    if preset:
+        candidate_next[agent] = 0
+    else:
+        _fill_candidates(
+            agent,
+            current,
+            neighbors,
+            degree,
+            distance,
+            candidates,
+            candidate_count,
+            candidate_next,
+            keys,
+            rng,
+        )
     swap_partner[agent] = EMPTY
     if not swap:
         return
@@ -277,6 +285,7 @@ def _pibt_from(
     stack: np.ndarray,
     rng: np.ndarray,
     swap: bool,
+    preset: bool = False,
 ) -> bool:
     """PIBT(root) of the paper (Algorithm 1, "PIBT(a_i, a_j)") with the recursion unrolled.
 
@@ -301,6 +310,7 @@ def _pibt_from(
         keys,
         rng,
         swap,
+        preset,
     )
     top = 0
     stack[0] = root
@@ -355,6 +365,7 @@ def _pibt_from(
                     keys,
                     rng,
                     swap,
+                    preset,
                 )
                 top += 1
                 stack[top] = occupant
@@ -395,6 +406,7 @@ def pibt_step(
     stack: np.ndarray,
     rng: np.ndarray,
     swap: bool,
+    preset: bool = False,
 ) -> bool:
     """Complete ``next_cells`` into a conflict-free successor of ``current`` (one PIBT step).
 
@@ -409,6 +421,12 @@ def pibt_step(
     rest is scratch space: ``candidates int32[A, 5]``, ``candidate_count``, ``candidate_next``,
     ``swap_partner``, ``stack`` ``int32[A]``, ``keys float64[5]``, ``rng`` the state of
     `seed_rng`. ``swap`` enables the swap technique (see `_prepare`).
+
+    ``preset`` (default False, PIBT's own greedy order) makes every agent use the candidates the
+    caller wrote into ``candidates[a, :candidate_count[a]]`` (best first; its own cell should be
+    among them, or the agent can be left without a cell) instead of sorting its neighbours by
+    ``distance``. ``neighbors``, ``degree``, ``distance`` and ``goals`` are then read only by the
+    swap technique, so with ``swap=False`` they may be placeholders.
     """
     for k in range(order.shape[0]):
         agent = order[k]
@@ -432,6 +450,7 @@ def pibt_step(
             stack,
             rng,
             swap,
+            preset,
         ):
             return False
     return True
