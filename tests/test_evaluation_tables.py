@@ -32,13 +32,13 @@ def test_table1_layout_marks_best_and_second_like_the_paper():
     # 8 agents, success rate at density 0: 100 (PICO, CPL, CRAMP) best, PRIMAL's 93 second.
     assert _row(md, 8, "PRIMAL")[0] == "_93_"
     assert _row(md, 8, "CRAMP")[:4] == ["**100**", "**100**", "**95**", "_64_"]
-    measured_row = _row(md, 8, "policy (measured)")
+    measured_row = _row(md, 8, "policy (measured, pure)")
     assert measured_row[0] == "50"
     assert measured_row[4] == "**20**"  # makespan 20 beats the paper's 25
     assert measured_row[12] == "**0.25**"
     assert measured_row[5] == "-"  # no successful episode at density 0.1
     # The centralised reference is printed but never ranked.
-    assert _row(md, 8, "lacam (measured)")[4] == "20"
+    assert _row(md, 8, "lacam (measured, centralised)")[4] == "20"
     # 64 agents, density 0.3: every method fails, nothing marked, '-' for the rest.
     cramp64 = _row(md, 64, "CRAMP")
     assert cramp64[3] == "0" and cramp64[7] == "-" and cramp64[15] == "-"
@@ -64,7 +64,7 @@ def test_pogema_layout_uses_the_measured_maps():
     md = tables.pogema_markdown({("greedy", 8): [row]}, ["greedy"], published)
     lacam = next(x for x in md.splitlines() if x.startswith("| LaCAM"))
     assert lacam == "| LaCAM (published) | 1.000 | 1.000 | 82.0 | 22.0 |"
-    assert "| greedy (measured) | 1.000 | 1.000 | 90.0 | 23.0 |" in md
+    assert "| greedy (measured, baseline) | 1.000 | 1.000 | 90.0 | 23.0 |" in md
 
 
 def test_suite_protocols():

@@ -17,12 +17,11 @@ import yaml
 import cramp
 from cramp import pretrained
 from cramp.instances import random_instance
-from cramp.models import ModelConfig, build_policy
+from cramp.models import ModelConfig, build_policy, policy_transforms
+from cramp.policy import episode_env, load_policy, solve_with_policy
 from cramp.training import checkpoint as ckpt
 from cramp.training.config import TrainConfig, to_plain_dict
-from cramp.training.environment import make_training_env
 from cramp.training.export import MAX_POLICY_BYTES, _cast_state, export_policy, exported_summary
-from cramp.training.policy_planner import load_policy, solve_with_policy
 
 TINY = ModelConfig(conv_channels=(4, 8), feature_dim=16, lstm_hidden=16, gnn_dims=(8,),
                    head_hidden=(16,))
@@ -66,13 +65,14 @@ def _source_file(run_dir: Path) -> Path:
 
 def _logits(checkpoint: Path, instances: list) -> torch.Tensor:
     """Logits of the checkpoint's network on the first observation of each instance."""
-    cfg, modules = load_policy(checkpoint, instances[0].num_agents)
-    env = make_training_env(cfg.env, cfg.model, len(instances), seed=0, instances=instances)
+    stored, modules = load_policy(checkpoint, instances[0].num_agents)
+    env = episode_env(instances, stored.env, "priority", 256,
+                      transform=policy_transforms(stored.model, instances[0].num_agents))
     td = env.reset()
     env.close()
     with torch.no_grad():
         td = modules.trunk(td)
-        td = modules.greedy_policy.module[1](td)  # the logits head, as greedy_policy runs it
+        td = modules.logits_head(td)
     return td.get(("agents", "logits"))
 
 

@@ -1,4 +1,4 @@
-"""``planner="policy"``: a checkpoint as a decentralised greedy planner (issue 4, "Contract")."""
+"""``planner="policy"``: a checkpoint as a decentralised planner (`cramp.policy.planner`)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import yaml
 from cramp.experts.validation import validate
 from cramp.instances import random_instance
 from cramp.models import ModelConfig, build_policy
+from cramp.policy import solve_with_policy
 from cramp.training import checkpoint as ckpt
 from cramp.training.config import TrainConfig, to_plain_dict
-from cramp.training.policy_planner import solve_with_policy
 
 TINY = ModelConfig(conv_channels=(4, 8), feature_dim=16, lstm_hidden=16, gnn_dims=(8,),
                    head_hidden=(16,))
@@ -56,9 +56,7 @@ def test_bad_arguments_are_named(checkpoint: Path) -> None:
 
 def test_registered_with_cramp_solve(checkpoint: Path) -> None:
     import cramp
-    from cramp.training.policy_planner import register
 
-    register()
     inst = random_instance(10, 0.1, 4, np.random.default_rng(2))
     sol = cramp.solve(inst, planner="policy", checkpoint=checkpoint, max_steps=16)
     direct = solve_with_policy(inst, checkpoint, max_steps=16)

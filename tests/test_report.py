@@ -135,21 +135,21 @@ def test_two_policies_and_lacam_combined_with_labels_ranks_and_sources(runs):
     assert text.startswith("# Evaluation report: suite `table1`, planners CRAMP (ours), no GNN, "
                            "lacam\n")
     sources = _section(text, "Sources").split("## Paper")[0]
-    assert (f"- `CRAMP (ours)` (learned policy, ranked): planner `policy` of `{runs['full']}`, "
-            "checkpoint `/ckpt/full.pt`; 32 episodes in 16 sets (quick look: the first 2 "
-            "instances of every set).") in sources
+    assert (f"- `CRAMP (ours)` (learned policy, pure, ranked): planner `policy` of "
+            f"`{runs['full']}`, checkpoint `/ckpt/full.pt`, execution `greedy/valid`; 32 "
+            "episodes in 16 sets (quick look: the first 2 instances of every set).") in sources
     assert "`/ckpt/no_gnn.pt`" in sources
     assert f"- `lacam` (centralised reference, not ranked): planner `lacam` of `{runs['lacam']}`" \
         in sources
     # 100 % success at 8 agents, density 0: the paper's best; the learned policy shares the
     # bold, LaCAM (same 100 %) is printed plain.
-    assert _row(text, 8, "CRAMP (ours) (measured)")[0] == "**100**"
-    assert _row(text, 8, "lacam (measured)")[0] == "100"
+    assert _row(text, 8, "CRAMP (ours) (measured, pure)")[0] == "**100**"
+    assert _row(text, 8, "lacam (measured, centralised)")[0] == "100"
     # Every number is the one of the folder's own table (styles aside: ranks change with rows).
     own = (runs["no_gnn"] / "table.md").read_text(encoding="utf-8")
     for agents in (8, 16, 32, 64):
-        assert _plain(" ".join(_row(text, agents, "no GNN (measured)"))) == \
-            _plain(" ".join(_row(own, agents, "policy (measured)")))
+        assert _plain(" ".join(_row(text, agents, "no GNN (measured, pure)"))) == \
+            _plain(" ".join(_row(own, agents, "policy (measured, pure)")))
     own_sets = [line.replace("| policy |", "| no GNN |") for line in own.splitlines()
                 if re.match(r"^\| \d+_agents.*\| policy \|", line)]
     assert own_sets and all(line in text.splitlines() for line in own_sets)
@@ -158,10 +158,11 @@ def test_two_policies_and_lacam_combined_with_labels_ranks_and_sources(runs):
 def test_labelled_reference_stays_unranked_and_multi_planner_folders_get_prefixes(runs):
     text = report_markdown([Source(runs["full"]), Source(runs["lacam"], "LaCAM 10s"),
                             Source(runs["mixed"], "v2")])
-    assert _row(text, 8, "LaCAM 10s (measured)")[0] == "100"
-    assert _row(text, 8, "policy (measured)")[0] == "**100**"
-    for name in ("v2/policy", "v2/lacam", "v2/greedy"):
-        assert _row(text, 16, f"{name} (measured)")
+    assert _row(text, 8, "LaCAM 10s (measured, centralised)")[0] == "100"
+    assert _row(text, 8, "policy (measured, pure)")[0] == "**100**"
+    for name, kind in (("v2/policy", "pure"), ("v2/lacam", "centralised"),
+                       ("v2/greedy", "baseline")):
+        assert _row(text, 16, f"{name} (measured, {kind})")
     assert "- `v2/greedy` (baseline, not ranked): planner `greedy`" in text
     assert "- `LaCAM 10s` (centralised reference, not ranked)" in text
 
@@ -171,10 +172,10 @@ def test_pogema_rows_come_from_each_folder(runs, tmp_path):
     shutil.copytree(runs["pogema"], other)
     text = report_markdown([Source(runs["pogema"], "ours"), Source(other, "again")])
     block = _section(text, "POGEMA").split("**16 agents**")[0]
-    measured = [line.split("|", 2)[2] for line in block.splitlines() if "(measured)" in line]
-    assert [line.split("|")[1].strip() for line in block.splitlines() if "(measured)" in line] \
-        == ["ours/lacam (measured)", "ours/greedy (measured)", "again/lacam (measured)",
-            "again/greedy (measured)"]
+    measured = [line.split("|", 2)[2] for line in block.splitlines() if "(measured" in line]
+    assert [line.split("|")[1].strip() for line in block.splitlines() if "(measured" in line] \
+        == ["ours/lacam (measured, centralised)", "ours/greedy (measured, baseline)",
+            "again/lacam (measured, centralised)", "again/greedy (measured, baseline)"]
     assert measured[0] == measured[2] and measured[1] == measured[3]
 
 

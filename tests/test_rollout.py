@@ -1,4 +1,4 @@
-"""Greedy episodes (`cramp.training.rollout`): one result per env, and the network is run only
+"""Greedy episodes (`cramp.policy.rollout`): one result per env, and the network is run only
 on envs still in their first episode."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from cramp.envs import make_env
 from cramp.evaluation.policies import goal_greedy_policy
 from cramp.instances import Instance
 from cramp.models import ModelConfig, build_policy, policy_transforms
-from cramp.training.rollout import act, act_on_live, greedy_episodes
+from cramp.policy.rollout import act, act_on_live, greedy_episodes
 
 
 def _instances() -> list[Instance]:

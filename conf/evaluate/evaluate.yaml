@@ -2,7 +2,7 @@
 # Every key can be overridden on the command line, Hydra style: suite=large limit=5
 # planner=[lacam,greedy] render=2 out=eval/quick
 suite: table1            # table1 | large | ablation | movingai | random | pogema_random
-planner: policy          # one of policy, lacam, odrmstar, stay, random, greedy, or a list
+planner: policy          # one of policy, lacam, odrmstar, pibt, stay, random, greedy, or a list
 checkpoint: null         # planner=policy: a checkpoint file or a run folder (its latest.pt);
                          # null: the policy shipped in the package (cramp-default.pt)
 limit: null              # the first N instances of every set (quick look)
@@ -12,7 +12,11 @@ max_steps: null          # null: the suite's protocol cap (256 on 20x20, see doc
 collision_system: null   # null: the suite's protocol (priority; soft for pogema_random)
 device: cpu
 render: 0                # GIF + SVG of the first K instances of every set
-seed: 0                  # the random baseline policy's seed
+seed: 0                  # the random baseline's seed; planner=policy's sampling/shield seed
+decode: greedy           # planner=policy: greedy (argmax) | sample (softmax(logits/temperature))
+temperature: 1.0         # decode=sample only; > 0
+mask: valid              # planner=policy: valid (PRIMAL's mask) | walls (obstacles only) | none
+shield: none             # planner=policy: none (the pure policy) | pibt (CS-PIBT shield)
 progress: true           # tqdm bars and one line per set
 out: eval/${suite}/${now:%Y-%m-%d_%H-%M-%S}
 

@@ -1,12 +1,13 @@
-"""``cramp.solve``: one entry point for every planner, dispatched through a registry (issue 3).
+"""``cramp.solve``: one entry point for every planner, dispatched through a registry.
 
 Planners register a callable ``fn(instance, *, time_limit, **options) -> (paths | None, info)``
-under a name with `register_planner`; `solve` checks the common arguments, times the call,
-validates the returned paths with the independent checker (`cramp.validate`) and wraps
-everything in a `Solution`. A time-out is a normal result (``success=False``, usually
-``paths=None``), never an exception. Built in: ``"odrmstar"`` (paper III-C, the expert) and
-``"lacam"`` (LaCAM with PIBT, the reference planner). The learned policy registers itself as
-``"policy"`` from the training package.
+under a name with `register_planner`, with the options it accepts and a validator for their
+values; `solve` checks the common arguments and the planner's options before anything runs,
+times the call, validates the returned paths with the independent checker (`cramp.validate`)
+and wraps everything in a `Solution`. A time-out is a normal result (``success=False``, usually
+``paths=None``), never an exception. Built in: ``"odrmstar"`` (paper III-C, the expert),
+``"lacam"`` (LaCAM, the centralised reference), ``"pibt"`` (PIBT step by step on BFS
+preferences, no learning) and ``"policy"`` (a trained CRAMP policy, :mod:`cramp.policy`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from cramp.experts.solution import Solution
 from cramp.experts.validation import validate
 
 PlannerFn = Callable[..., tuple[Any, dict]]
+OptionCheck = Callable[[dict[str, Any]], None]
+"""Raises ``ValueError`` naming the argument when an option value is unusable."""
 
 
 @dataclass(frozen=True)
@@ -32,8 +35,10 @@ class PlannerSpec:
 
     ``target`` is the callable or a lazy ``"module:function"`` reference (so that registering
     does not import numba kernels); ``options`` are the keyword arguments it accepts besides
-    ``time_limit``; ``defaults`` fill options the caller leaves out; ``collision_free`` says the
-    planner promises conflict-free paths (a conflict is then a bug and raises ``RuntimeError``).
+    ``time_limit``; ``defaults`` fill options the caller leaves out; ``check`` (a callable or a
+    lazy ``"module:function"``) validates the merged options before the planner runs;
+    ``collision_free`` says the planner promises conflict-free paths (a conflict is then a bug
+    and raises ``RuntimeError``).
     """
 
     name: str
@@ -41,12 +46,21 @@ class PlannerSpec:
     options: frozenset[str]
     defaults: tuple[tuple[str, Any], ...] = ()
     collision_free: bool = True
+    check: OptionCheck | str | None = None
 
     def resolve(self) -> PlannerFn:
-        if callable(self.target):
-            return self.target
-        module_name, _, attr = self.target.partition(":")
-        return getattr(importlib.import_module(module_name), attr)
+        return _resolve(self.target)
+
+    def check_options(self, options: dict[str, Any]) -> None:
+        if self.check is not None:
+            _resolve(self.check)(options)
+
+
+def _resolve(target: Callable[..., Any] | str) -> Callable[..., Any]:
+    if callable(target):
+        return target
+    module_name, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module_name), attr)
 
 
 _REGISTRY: dict[str, PlannerSpec] = {}
@@ -59,9 +73,11 @@ def register_planner(
     options: Iterable[str] = (),
     defaults: dict[str, Any] | None = None,
     collision_free: bool = True,
+    check: OptionCheck | str | None = None,
     replace: bool = False,
 ) -> None:
-    """Make ``planner=name`` available to `solve` (``replace=True`` to override a name)."""
+    """Make ``planner=name`` available to `solve` (``replace=True`` to override a name);
+    ``check(options)`` raises ``ValueError`` for unusable option values."""
     if not isinstance(name, str) or not name:
         raise ValueError(f"planner name must be a non-empty string, got {name!r}")
     if name in _REGISTRY and not replace:
@@ -72,6 +88,7 @@ def register_planner(
         options=frozenset(options),
         defaults=tuple(sorted((defaults or {}).items())),
         collision_free=collision_free,
+        check=check,
     )
 
 
@@ -80,21 +97,47 @@ def available_planners() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def _check_inflation(options: dict[str, Any]) -> None:
+    inflation = options["inflation"]
+    if (
+        isinstance(inflation, bool)
+        or not isinstance(inflation, numbers.Real)
+        or not np.isfinite(inflation)
+        or inflation < 1
+    ):
+        raise ValueError(f"argument 'inflation' must be a number >= 1, got {inflation!r}")
+
+
 register_planner(
     "odrmstar",
     "cramp.experts.odrmstar:plan",
     options=("inflation",),
     defaults={"inflation": 2.0},
+    check=_check_inflation,
 )
 register_planner("lacam", "cramp.experts.lacam:plan", options=("seed",), defaults={"seed": 0})
-# The learned policy (issue 4): runs a checkpoint greedily in the env. Registered lazily, so
-# `import cramp.planning` does not import torch; its executed paths may fail to reach the goals
-# but never conflict (the env's collision system forbids it), hence not "collision free".
+# PIBT with no learning, executed step by step under the protocol (the baseline a learned
+# policy must beat): its executed paths never conflict but may not reach the goals. Its plan
+# function checks its own arguments before it runs anything.
+register_planner(
+    "pibt",
+    "cramp.experts.pibt_planner:plan",
+    options=("collision_system", "max_steps", "seed"),
+    defaults={"collision_system": "priority", "max_steps": 256, "seed": 0},
+    collision_free=False,
+)
+# The learned policy runs in the env. Registered lazily, so `import cramp.planning` does not
+# import torch; its executed paths may fail to reach the goals but never conflict (the env's
+# collision system forbids it), hence not "collision free".
 register_planner(
     "policy",
-    "cramp.training.policy_planner:plan",
-    options=("checkpoint", "collision_system", "max_steps"),
+    "cramp.policy.planner:plan",
+    options=(
+        "checkpoint", "collision_system", "max_steps",
+        "decode", "temperature", "mask", "shield", "seed",
+    ),
     collision_free=False,
+    check="cramp.policy.planner:check_planner_options",
 )
 
 
@@ -118,7 +161,10 @@ def solve(
     """Plan paths for ``instance`` with the named planner and return a `Solution`.
 
     ``time_limit`` (seconds, > 0) bounds the search; options go to the planner (``odrmstar``:
-    ``inflation`` >= 1, default 2.0; ``lacam``: ``seed``, default 0). ``success`` is True only
+    ``inflation`` >= 1, default 2.0; ``lacam``: ``seed``, default 0; ``pibt``:
+    ``collision_system``, ``max_steps``, ``seed``; ``policy``: ``checkpoint``,
+    ``collision_system``, ``max_steps``, ``decode``, ``temperature``, ``mask``, ``shield``,
+    ``seed``, see :func:`cramp.policy.solve_with_policy`). ``success`` is True only
     when the paths reach every goal and pass `cramp.validate`; on a time-out ``success`` is
     False, ``paths`` is None and ``info["status"]`` / ``info["reason"]`` say why. Bad arguments
     raise ``ValueError`` naming the argument.
@@ -145,15 +191,7 @@ def solve(
         )
     starts, goals = _check_instance(instance)
     call_options = {**dict(spec.defaults), **options}
-    if planner == "odrmstar":
-        inflation = call_options["inflation"]
-        if (
-            isinstance(inflation, bool)
-            or not isinstance(inflation, numbers.Real)
-            or not np.isfinite(inflation)
-            or inflation < 1
-        ):
-            raise ValueError(f"argument 'inflation' must be a number >= 1, got {inflation!r}")
+    spec.check_options(call_options)
 
     function = spec.resolve()
     began = time.perf_counter()

@@ -6,7 +6,9 @@ Keys (Hydra-style ``key=value`` overrides; lists as ``[a,b]``):
 * the instance, one of: ``set=<PICO set name or .npz> index=<k>`` (default
   ``set=8_agents_20_size_0.1_density index=0``), or ``map=<.map> scen=<.scen> agents=<N>``;
 * ``planner=lacam`` or ``planner=[lacam,greedy]`` (up to four panels): ``lacam``,
-  ``odrmstar``, ``policy`` (``checkpoint=``, default the shipped policy), or the baselines
+  ``odrmstar``, ``pibt`` (no learning), ``policy`` (``checkpoint=``, default the shipped
+  policy; how it acts: ``decode=greedy|sample``, ``temperature=1.0``,
+  ``mask=valid|walls|none``, ``shield=none|pibt``, seeded by ``seed``), or the baselines
   ``stay``, ``random``, ``greedy``;
 * ``max_steps`` (default: the PRIMAL cap for the map size), ``collision_system=priority``,
   ``time_limit=10``, ``cell=24`` (pixels per cell), ``out=render`` (writes ``<out>.gif`` and
@@ -39,7 +41,12 @@ _DEFAULTS: dict[str, Any] = {
     "format": "both",
     "seed": 0,
     "device": "cpu",
+    "decode": "greedy",
+    "temperature": 1.0,
+    "mask": "valid",
+    "shield": "none",
 }
+_EXECUTION_KEYS = ("decode", "temperature", "mask", "shield", "seed")
 
 
 def _value(text: str) -> Any:
@@ -69,6 +76,14 @@ def parse_overrides(argv: Sequence[str]) -> dict[str, Any]:
         options["planner"] = [options["planner"]]
     if options["format"] not in ("both", "gif", "svg"):
         raise ValueError(f"format must be both, gif or svg, got {options['format']!r}")
+    from cramp.evaluation.config import EvaluationConfig
+
+    # The execution keys are checked as the evaluation app checks them (before torch loads).
+    check = EvaluationConfig(planners=list(options["planner"]),
+                             **{key: options[key] for key in _EXECUTION_KEYS})
+    problems = check.execution_problems()
+    if problems:
+        raise ValueError("; ".join(problems))
     return options
 
 
@@ -88,7 +103,7 @@ def _instance(options: dict[str, Any]) -> Any:
 
 def render(options: dict[str, Any]) -> list[str]:
     """Run the planners on the instance and write the animations; return the written paths."""
-    from cramp.evaluation.planners import CENTRALISED_PLANNERS, run_planner_on_set
+    from cramp.evaluation.planners import SEARCH_PLANNERS, run_planner_on_set
     from cramp.evaluation.policies import baseline_provider, run_policy_on_set
     from cramp.evaluation.protocol import InstanceSet, primal_step_cap
     from cramp.evaluation.rendering import Episode, render_gif, render_svg
@@ -102,16 +117,20 @@ def render(options: dict[str, Any]) -> list[str]:
     )
     episodes = []
     for planner in options["planner"]:
-        if planner in CENTRALISED_PLANNERS:
+        if planner in SEARCH_PLANNERS:
             record = run_planner_on_set(planner, instance_set,
-                                        time_limit=float(options["time_limit"]))[0]
+                                        time_limit=float(options["time_limit"]),
+                                        seed=int(options["seed"]))[0]
         else:
             if planner == "policy":
                 from cramp.evaluation.checkpoint_policy import load_checkpoint_provider
 
                 # No checkpoint: the policy that ships with the package (cramp.pretrained).
+                from cramp.policy import Execution
+
+                execution = Execution(**{key: options[key] for key in _EXECUTION_KEYS})
                 provider = load_checkpoint_provider(options["checkpoint"] or None,
-                                                    options["device"])
+                                                    options["device"], execution=execution)
             else:
                 provider = baseline_provider(str(planner), seed=int(options["seed"]))
             record = run_policy_on_set(provider, instance_set, device=options["device"])[0]

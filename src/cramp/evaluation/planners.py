@@ -1,5 +1,7 @@
-"""Centralised reference planners on an instance set, in worker processes (Paper IV; issue 5).
+"""Planners run instance by instance through ``cramp.solve``, in worker processes (Paper IV).
 
+``pibt`` (no learning) acts step by step under the set's protocol: it gets the set's
+collision system and step cap, and its executed paths are scored like a policy's episode.
 ODrM* and LaCAM plans are evaluated *as plans*: `cramp.solve` returns joint paths, the
 independent checker `cramp.validate` confirms them (no vertex or swap conflict, unit moves, on
 free cells, ending on the goals), and the metrics come from the paths with no collisions. LaCAM
@@ -16,24 +18,40 @@ from typing import Any
 
 import numpy as np
 
-from cramp.evaluation.config import CENTRALISED_PLANNERS
+from cramp.evaluation.config import CENTRALISED_PLANNERS, SEARCH_PLANNERS, STEPWISE_PLANNERS
 from cramp.evaluation.metrics import EpisodeRecord, episode_metrics, make_record
 from cramp.evaluation.protocol import InstanceSet
 
-__all__ = ["CENTRALISED_PLANNERS", "plan_instance", "planner_pool", "run_planner_on_set"]
+__all__ = [
+    "CENTRALISED_PLANNERS",
+    "SEARCH_PLANNERS",
+    "plan_instance",
+    "planner_pool",
+    "run_planner_on_set",
+]
 
 
 
-def plan_instance(task: tuple[str, Any, float, int]) -> dict[str, Any]:
-    """Plan one instance: ``task = (planner, instance, time_limit, max_steps)``; returns the
-    `episode_metrics` of the plan plus ``paths``, ``runtime_s`` and ``note``. Module-level so
-    a worker pool can pickle it."""
+def plan_instance(task: tuple[str, Any, float, int, dict[str, Any]]) -> dict[str, Any]:
+    """Plan one instance: ``task = (planner, instance, time_limit, max_steps, options)``;
+    returns the `episode_metrics` of the plan plus ``paths``, ``runtime_s`` and ``note``.
+    Module-level so a worker pool can pickle it."""
     import cramp
 
-    planner, instance, time_limit, max_steps = task
-    solution = cramp.solve(instance, planner=planner, time_limit=float(time_limit))
+    planner, instance, time_limit, max_steps, options = task
+    solution = cramp.solve(instance, planner=planner, time_limit=float(time_limit), **options)
     note = ""
     paths = solution.paths
+    if planner in STEPWISE_PLANNERS and paths is not None:
+        # Executed step by step: a failure is an episode that ran to the cap, scored as one.
+        metrics = episode_metrics(
+            paths, instance.goals, max_steps,
+            collisions=[solution.info.get(f"collisions_{kind}", 0)
+                        for kind in ("agent", "obstacle", "bounds")],
+            non_stay_actions=int(solution.info.get("moves", 0)),
+        )
+        metrics.update(paths=paths, runtime_s=float(solution.runtime_s), note="")
+        return metrics
     if paths is None or not solution.success:
         reason = solution.info.get("reason") or solution.info.get("status") or "no plan"
         note = f"{planner}: {reason}"
@@ -69,7 +87,10 @@ def planner_pool(workers: int) -> Any:
     return multiprocessing.get_context("spawn").Pool(processes=int(workers))
 
 
-def _results(tasks: list[tuple[str, Any, float, int]], pool: Any) -> Iterator[dict[str, Any]]:
+Task = tuple[str, Any, float, int, dict[str, Any]]
+
+
+def _results(tasks: list[Task], pool: Any) -> Iterator[dict[str, Any]]:
     if pool is None or len(tasks) <= 1:
         yield from map(plan_instance, tasks)
     else:
@@ -84,18 +105,21 @@ def run_planner_on_set(
     workers: int = 1,
     pool: Any = None,
     progress: Callable[[int], None] | None = None,
+    seed: int = 0,
 ) -> list[EpisodeRecord]:
-    """Plan every instance of ``instance_set`` with ``planner`` (one of `CENTRALISED_PLANNERS`)
+    """Plan every instance of ``instance_set`` with ``planner`` (one of `SEARCH_PLANNERS`)
     in ``pool`` (from `planner_pool`), or else in ``workers`` processes started for this set;
     one `EpisodeRecord` per instance, in the set's order. ``progress`` is called with 1 after
     each instance."""
-    if planner not in CENTRALISED_PLANNERS:
-        raise ValueError(
-            f"unknown centralised planner {planner!r}; choose one of {CENTRALISED_PLANNERS}"
-        )
+    if planner not in SEARCH_PLANNERS:
+        raise ValueError(f"unknown search planner {planner!r}; choose one of {SEARCH_PLANNERS}")
+    options: dict[str, Any] = {}
+    if planner in STEPWISE_PLANNERS:
+        options = {"collision_system": instance_set.collision_system,
+                   "max_steps": int(instance_set.max_steps), "seed": int(seed)}
     own_pool = planner_pool(workers) if pool is None and len(instance_set.instances) > 1 else None
     tasks = [
-        (planner, instance, float(time_limit), instance_set.max_steps)
+        (planner, instance, float(time_limit), instance_set.max_steps, options)
         for instance in instance_set.instances
     ]
     records = []

@@ -18,13 +18,14 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs import Transform, TransformedEnv
+from torchrl.envs import Transform
 
-from cramp.envs import EnvConfig, make_env
+from cramp.envs import EnvConfig
 from cramp.evaluation.config import BASELINE_POLICIES
 from cramp.evaluation.metrics import EpisodeRecord, episode_metrics, make_record
 from cramp.evaluation.protocol import InstanceSet
-from cramp.training.rollout import Policy, greedy_episodes
+from cramp.policy.decoding import Execution
+from cramp.policy.rollout import Policy, episode_env, run_episodes
 
 __all__ = [
     "BASELINE_POLICIES",
@@ -90,11 +91,14 @@ class PolicyProvider:
 
     ``env_config`` holds the rules the policy was trained with (observation size, neighbour
     count); the protocol fields (``max_steps``, ``collision_system``) are overridden per set.
+    ``execution`` is how a learned policy acts (None for the baselines); with a shield, the
+    episodes run through CS-PIBT (`cramp.policy.rollout.shield_for`).
     """
 
     name: str
     build: Callable[[int], tuple[Policy, Transform | None]]
     env_config: EnvConfig | None = None
+    execution: Execution | None = None
 
 
 
@@ -121,33 +125,28 @@ def run_policy(
     env_config: EnvConfig | None = None,
     device: str | torch.device = "cpu",
     progress: Callable[[int], None] | None = None,
+    shield_seed: int | None = None,
 ) -> list[dict[str, Any]]:
-    """Play ``policy`` greedily on every instance at once (one env per instance) for at most
+    """Play ``policy`` on every instance at once (one env per instance) for at most
     ``max_steps`` steps under ``collision_system``; return one dict per instance.
 
     Each dict holds the `episode_metrics` of the instance plus ``paths`` (``int64[T+1, A, 2]``,
     the executed positions) and ``runtime_s`` (the set's wall time divided by its size). The
-    episodes are `cramp.training.rollout.greedy_episodes`, the loop the held-out evaluation of
+    episodes are `cramp.policy.rollout.run_episodes`, the loop the held-out evaluation of
     training also runs, so both count the same way: a TensorDict-module policy is run only on
     the envs still in their first episode, a plain callable on the whole batch every step
-    (``int64[B, A]``; finished envs' actions are ignored). ``progress`` is called with 1 after every
-    joint step (and with the remainder up to ``max_steps`` when all ended early).
+    (``int64[B, A]``; finished envs' actions are ignored). With ``shield_seed`` the actions go
+    through the CS-PIBT shield (seeded with it) first. ``progress`` is called with 1 after
+    every joint step (and with the remainder up to ``max_steps`` when all ended early).
     """
     instances = list(instances)
     if not instances:
         raise ValueError("run_policy needs at least one instance")
     began = time.perf_counter()
-    # Blocking labels are a training target, not a policy input: skip their cost here.
-    env = make_env(
-        instances=instances,
-        config=env_config,
+    env = episode_env(
+        instances, env_config, collision_system, int(max_steps), transform=transform,
         device=device,
-        max_steps=int(max_steps),
-        collision_system=collision_system,
-        blocking="off",
     )
-    if transform is not None:
-        env = TransformedEnv(env, transform)
     steps_run = 0
 
     def on_step() -> None:
@@ -156,7 +155,8 @@ def run_policy(
         if progress is not None:
             progress(1)
 
-    episodes = greedy_episodes(env, policy, int(max_steps), on_step=on_step)
+    episodes = run_episodes(env, policy, int(max_steps), shield_seed=shield_seed,
+                            on_step=on_step)
     if progress is not None and steps_run < max_steps:
         progress(int(max_steps) - steps_run)
     per_instance_s = (time.perf_counter() - began) / len(instances)
@@ -181,6 +181,7 @@ def run_policy_on_set(
 ) -> list[EpisodeRecord]:
     """`run_policy` on every instance of ``instance_set`` under its protocol, as records."""
     policy, transform = provider.build(instance_set.num_agents)
+    execution = provider.execution
     results = run_policy(
         policy,
         instance_set.instances,
@@ -190,6 +191,7 @@ def run_policy_on_set(
         env_config=provider.env_config,
         device=device,
         progress=progress,
+        shield_seed=execution.seed if execution is not None and execution.shielded else None,
     )
     return [
         make_record(instance_set, index, provider.name, result)

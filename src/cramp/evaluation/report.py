@@ -47,7 +47,8 @@ POGEMA_ROWS = "pogema_comparison.csv"
 TABLE = "table.md"
 
 # summary.csv columns that hold text; every other column is a number (or empty).
-TEXT_COLUMNS = ("suite", "set_name", "planner", "collision_system", "checkpoint")
+TEXT_COLUMNS = ("suite", "set_name", "planner", "collision_system", "checkpoint", "kind",
+                "execution")
 REQUIRED_COLUMNS = ("suite", "set_name", "planner", "num_agents", "density", "max_steps",
                     "collision_system", "episodes", "successes", "success_rate")
 POGEMA_KEYS = ("CSR", "ISR", "SoC", "makespan", "ep_length")
@@ -226,6 +227,22 @@ class _Entry:
     planner: str
     run: RunOutput
 
+    @property
+    def kind(self) -> str:
+        """The row kind the run recorded (`tables.ROW_KINDS`); folders written before kinds
+        existed ran the pure policy."""
+        for row in self.run.rows:
+            if row["planner"] == self.planner and row.get("kind"):
+                return str(row["kind"])
+        return tables.row_kind(self.planner)
+
+    @property
+    def execution(self) -> str | None:
+        for row in self.run.rows:
+            if row["planner"] == self.planner and row.get("execution"):
+                return str(row["execution"])
+        return None
+
 
 def _entries(sources: Sequence[Source]) -> list[_Entry]:
     if not sources:
@@ -274,24 +291,33 @@ def _check_protocols(entries: Sequence[_Entry]) -> None:
                 )
 
 
-def _role(planner: str, suite: str) -> str:
-    ranked = suite == "table1"
-    if planner in tables.REFERENCE_PLANNERS:
-        return "centralised reference" + (", not ranked" if ranked else "")
-    if planner in tables.UNRANKED_PLANNERS:
-        return "baseline" + (", not ranked" if ranked else "")
-    return "learned policy" + (", ranked" if ranked else "")
+_ROLES = {
+    "pure": "learned policy, pure",
+    "shielded": "learned policy through the CS-PIBT shield",
+    "no learning": "no learning",
+    "centralised": "centralised reference",
+    "baseline": "baseline",
+}
+
+
+def _role(kind: str, suite: str) -> str:
+    role = _ROLES.get(kind, kind)
+    if suite != "table1":
+        return role
+    return role + (", ranked" if kind == "pure" else ", not ranked")
 
 
 def _source_line(entry: _Entry) -> str:
     run = entry.run
     episodes = sum(row["episodes"] for row in run.rows if row["planner"] == entry.planner)
     sets = sum(1 for row in run.rows if row["planner"] == entry.planner)
-    text = (f"- `{entry.name}` ({_role(entry.planner, run.suite)}): planner `{entry.planner}` "
+    text = (f"- `{entry.name}` ({_role(entry.kind, run.suite)}): planner `{entry.planner}` "
             f"of `{run.folder}`")
     if entry.planner == "policy" and run.checkpoint:
         origin = f"{run.policy_origin} " if run.policy_origin else "checkpoint "
         text += f", {origin}`{run.checkpoint}`"
+    if entry.execution:
+        text += f", execution `{entry.execution}`"
     text += f"; {episodes} episodes in {sets} set{'s' if sets != 1 else ''}"
     if run.limit is not None:
         text += f" (quick look: the first {run.limit} instances of every set)"
@@ -335,8 +361,9 @@ def _pogema_section(entries: Sequence[_Entry], names: list[str]) -> list[str]:
                 per_instance.setdefault((entry.name, int(row["agents"])), []).append(
                     {"map": row["map"], **{key: row[key] for key in POGEMA_KEYS}}
                 )
+    kinds = {entry.name: entry.kind for entry in entries}
     return ["## POGEMA random maps, beside the published results", "",
-            tables.pogema_markdown(per_instance, names)]
+            tables.pogema_markdown(per_instance, names, kinds=kinds)]
 
 
 def report_markdown(sources: Sequence[Source]) -> str:
@@ -351,8 +378,9 @@ def report_markdown(sources: Sequence[Source]) -> str:
     if suite == "table1":
         measured = {(name, r["num_agents"], r["density"]): r for name, r in rows}
         unranked = {e.name for e in entries if e.planner in tables.UNRANKED_PLANNERS}
+        kinds = {e.name: e.kind for e in entries}
         parts += ["## Paper Table I layout", "",
-                  tables.table1_markdown(measured, names, unranked=unranked)]
+                  tables.table1_markdown(measured, names, unranked=unranked, kinds=kinds)]
     elif suite == "ablation":
         measured = {(name, r["num_agents"]): r for name, r in rows}
         parts += ["## Paper Table II layout", "", tables.ablation_markdown(measured, names)]

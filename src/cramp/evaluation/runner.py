@@ -1,10 +1,11 @@
-"""Run a suite with one or more planners and write every output (issue 5, "Outputs").
+"""Run a suite with one or more planners and write every output.
 
 Files under the output folder:
 
 * ``episodes.jsonl`` / ``episodes.csv``: one record per (planner, instance) (`EpisodeRecord`).
 * ``summary.csv``: one row per (set, planner): `aggregate` over successes and over all, plus
-  the set's wall time; ``policy`` rows also name the ``checkpoint`` file that was run.
+  the set's wall time and the row's ``kind`` (pure / shielded / no learning / centralised /
+  baseline); ``policy`` rows also name the ``checkpoint`` file and the ``execution``.
 * ``table.md``: the checkpoint of ``planner=policy`` (the shipped default when none was
   given), the paper's layout where there is one (Table I for ``table1``, Table II for
   ``ablation``, the published POGEMA methods for ``pogema_random``) and the per-set table.
@@ -27,9 +28,10 @@ from typing import Any
 from tqdm import tqdm
 
 from cramp.evaluation import plots, tables
+from cramp.evaluation.checkpoint_policy import load_checkpoint_provider
 from cramp.evaluation.config import PLANNERS, EvaluationConfig
 from cramp.evaluation.metrics import EpisodeRecord, aggregate
-from cramp.evaluation.planners import CENTRALISED_PLANNERS, planner_pool, run_planner_on_set
+from cramp.evaluation.planners import SEARCH_PLANNERS, planner_pool, run_planner_on_set
 from cramp.evaluation.policies import (
     BASELINE_POLICIES,
     PolicyProvider,
@@ -38,6 +40,7 @@ from cramp.evaluation.policies import (
 )
 from cramp.evaluation.protocol import InstanceSet, build_suite
 from cramp.evaluation.rendering import Episode, render_gif, render_svg
+from cramp.policy import Execution, resolve_checkpoint
 
 __all__ = ["PLANNERS", "EvaluationConfig", "EvaluationResult", "evaluate", "write_outputs"]
 
@@ -63,9 +66,9 @@ def _provider(
     name: str, config: EvaluationConfig, checkpoint: str | None
 ) -> PolicyProvider | None:
     if name == "policy":
-        from cramp.evaluation.checkpoint_policy import load_checkpoint_provider
-
-        return load_checkpoint_provider(checkpoint, device=config.device)
+        return load_checkpoint_provider(
+            checkpoint, device=config.device, execution=Execution(**config.execution_options())
+        )
     if name in BASELINE_POLICIES:
         return baseline_provider(name, seed=config.seed)
     return None
@@ -79,8 +82,6 @@ def evaluate(config: EvaluationConfig) -> EvaluationResult:
         raise ValueError("invalid evaluation config:\n  - " + "\n  - ".join(problems))
     checkpoint = None
     if "policy" in config.planners:
-        from cramp.training.policy_planner import resolve_checkpoint
-
         # Resolved once to a file (a run folder's newest step file), so every set runs the same
         # weights even while a training run keeps saving, and the outputs can name that file.
         checkpoint = str(resolve_checkpoint(config.checkpoint))
@@ -94,7 +95,7 @@ def evaluate(config: EvaluationConfig) -> EvaluationResult:
     providers = {name: _provider(name, config, checkpoint) for name in config.planners}
     records: list[EpisodeRecord] = []
     wall: dict[tuple[str, str], float] = {}
-    uses_pool = any(name in CENTRALISED_PLANNERS for name in config.planners)
+    uses_pool = any(name in SEARCH_PLANNERS for name in config.planners)
     pool = planner_pool(config.workers) if uses_pool else None
     try:
         _run_sets(config, sets, providers, pool, records, wall)
@@ -125,7 +126,7 @@ def _run_sets(
                                               progress=bar.update)
                 else:
                     found = run_planner_on_set(name, instance_set, time_limit=config.time_limit,
-                                               pool=pool, progress=bar.update)
+                                               pool=pool, progress=bar.update, seed=config.seed)
                 wall[(instance_set.name, name)] = time.perf_counter() - began
             records.extend(found)
             if config.progress:
@@ -137,7 +138,21 @@ def _run_sets(
                 )
 
 
+def _execution(config: EvaluationConfig) -> Execution:
+    return Execution(**config.execution_options())
+
+
+def _kinds(config: EvaluationConfig) -> dict[str, str]:
+    """Each planner's row kind (`tables.row_kind`), the policy's from its execution."""
+    return {
+        planner: tables.row_kind(planner, shielded=_execution(config).shielded)
+        for planner in config.planners
+    }
+
+
 def _summary_rows(result: EvaluationResult) -> list[dict[str, Any]]:
+    kinds = _kinds(result.config)
+    execution = _execution(result.config)
     rows = []
     for instance_set in result.sets:
         for planner in result.config.planners:
@@ -154,7 +169,9 @@ def _summary_rows(result: EvaluationResult) -> list[dict[str, Any]]:
                 "collision_system": instance_set.collision_system,
                 **aggregate(found),
                 "wall_s": result.wall_s[(instance_set.name, planner)],
-                **({"checkpoint": result.checkpoint} if planner == "policy" else {}),
+                "kind": kinds[planner],
+                **({"checkpoint": result.checkpoint, "execution": execution.label()}
+                   if planner == "policy" else {}),
             })
     return rows
 
@@ -168,9 +185,12 @@ def _markdown(result: EvaluationResult, rows: list[dict[str, Any]], out: Path) -
     if result.checkpoint is not None:
         origin = "the shipped default policy" if config.checkpoint is None else "checkpoint"
         parts += [f"Policy: {origin} `{result.checkpoint}`.", ""]
+        parts += [f"Execution: {_execution(config).label()}.", ""]
+    kinds = _kinds(config)
     if config.suite == "table1":
         measured = {(r["planner"], r["num_agents"], r["density"]): r for r in rows}
-        parts += ["## Paper Table I layout", "", tables.table1_markdown(measured, planners)]
+        parts += ["## Paper Table I layout", "",
+                  tables.table1_markdown(measured, planners, kinds=kinds)]
     elif config.suite == "ablation":
         measured = {(r["planner"], r["num_agents"]): r for r in rows}
         parts += ["## Paper Table II layout", "", tables.ablation_markdown(measured, planners)]
@@ -192,7 +212,7 @@ def _markdown(result: EvaluationResult, rows: list[dict[str, Any]], out: Path) -
             comparison.append(line)
         tables.write_csv(out / "pogema_comparison.csv", comparison)
         parts += ["## POGEMA random maps, beside the published results", "",
-                  tables.pogema_markdown(per_instance, planners, published)]
+                  tables.pogema_markdown(per_instance, planners, published, kinds=kinds)]
     parts += ["## Per set", "",
               tables.sets_markdown((r["set_name"], r["planner"], r) for r in rows),
               "SR: success rate; MS: makespan; (succ.): mean over successful episodes; "

@@ -24,11 +24,13 @@ __all__ = [
     "TABLE1_DENSITIES",
     "TABLE1_METRICS",
     "UNRANKED_PLANNERS",
+    "ROW_KINDS",
     "ablation_markdown",
     "load_paper_table1",
     "load_paper_table2",
     "load_pogema_published",
     "mark_best",
+    "row_kind",
     "pogema_markdown",
     "pogema_row",
     "sets_markdown",
@@ -49,8 +51,18 @@ TABLE1_METRICS = (
 )
 REFERENCE_PLANNERS = ("lacam", "odrmstar")
 """Centralised planners: shown beside the learned methods for scale, never marked best."""
-UNRANKED_PLANNERS = (*REFERENCE_PLANNERS, "stay", "random", "greedy")
-"""Measured rows printed but not ranked: the centralised references and the sanity baselines."""
+NO_LEARNING_PLANNERS = ("pibt",)
+"""Step-by-step planners with no learning (PIBT on BFS preferences): the baseline a learned
+policy must beat, printed for comparison, never marked best."""
+BASELINE_PLANNERS = ("stay", "random", "greedy")
+UNRANKED_PLANNERS = (*REFERENCE_PLANNERS, *NO_LEARNING_PLANNERS, *BASELINE_PLANNERS)
+"""Measured rows printed but not ranked: the centralised references, the no-learning planners
+and the sanity baselines."""
+ROW_KINDS = ("pure", "shielded", "no learning", "centralised", "baseline")
+"""What a measured row is: ``pure`` a learned policy acting alone (the paper's methods are all
+pure); ``shielded`` a learned policy whose action ranking went through the CS-PIBT shield;
+``no learning`` PIBT alone; ``centralised`` LaCAM / ODrM* plans; ``baseline`` the sanity
+policies. Only ``pure`` rows are ranked against the paper's rows."""
 
 Cell = float | None  # None: '-' (undefined at 0 % success)
 
@@ -156,22 +168,40 @@ def _measured_cell(summary: Mapping[str, Any] | None, metric: str) -> Cell:
     return float(summary[f"{name}_success"])
 
 
+def row_kind(planner: str, shielded: bool = False) -> str:
+    """The `ROW_KINDS` entry of a measured planner (a learned one is ``pure`` unless
+    ``shielded``)."""
+    if planner in REFERENCE_PLANNERS:
+        return "centralised"
+    if planner in NO_LEARNING_PLANNERS:
+        return "no learning"
+    if planner in BASELINE_PLANNERS:
+        return "baseline"
+    return "shielded" if shielded else "pure"
+
+
 def table1_markdown(
     measured: Mapping[tuple[str, int, float], Mapping[str, Any]],
     planners: Sequence[str],
     paper: Mapping[tuple[str, int, float, str], Cell] | None = None,
     *,
     unranked: Collection[str] = UNRANKED_PLANNERS,
+    kinds: Mapping[str, str] | None = None,
 ) -> str:
     """Markdown in the layout of the paper's Table I: one block per agent count, columns
     metric x density, the paper's rows (PRIMAL, DHC, PICO, CPL, CRAMP) and then one row per
     measured planner (``measured[(planner, agents, density)]`` = an `aggregate` summary).
 
-    Best and second best per column are **bold** and _italic_ (the paper's green and orange),
-    ranked over the paper's rows and the measured learned planners; the centralised references
-    and the baselines (``unranked``, by default `UNRANKED_PLANNERS`) are printed for scale but
-    not ranked; `cramp.evaluation.report` passes the labels it gave those planners.
+    Each measured row says its kind (``kinds[planner]``, default `row_kind`): pure, shielded,
+    no learning, centralised or baseline. Best and second best per column are **bold** and
+    _italic_ (the paper's green and orange), ranked over the paper's rows and the measured
+    *pure* learned planners only; every other row (and any name in ``unranked``) is printed for
+    comparison but not ranked; `cramp.evaluation.report` passes the labels it gave planners.
     """
+    kinds = dict(kinds or {})
+    for planner in planners:
+        kinds.setdefault(planner, "centralised" if planner in REFERENCE_PLANNERS
+                         else row_kind(planner))
     paper = load_paper_table1() if paper is None else paper
     dens = TABLE1_DENSITIES
     lines: list[str] = []
@@ -189,7 +219,9 @@ def table1_markdown(
         for planner in planners:
             cells = [_measured_cell(measured.get((planner, agents, d)), metric)
                      for _, metric, _, _ in TABLE1_METRICS for d in dens]
-            rows.append((f"{planner} (measured)", cells, planner not in unranked))
+            kind = kinds[planner]
+            ranked = kind == "pure" and planner not in unranked
+            rows.append((f"{planner} (measured, {kind})", cells, ranked))
         columns = [(higher, decimals) for _, _, higher, decimals in TABLE1_METRICS for _ in dens]
         labels_by_column = []
         for column, (higher, _) in enumerate(columns):
@@ -207,8 +239,11 @@ def table1_markdown(
         lines.append("")
     lines.append(
         "Measured rows: mean over successful episodes (as the paper's table); success rate in %. "
-        "**Bold** best, _italic_ second best among the learned methods; "
-        f"{', '.join(REFERENCE_PLANNERS)} (centralised) and the baselines are not ranked."
+        "**Bold** best, _italic_ second best among the paper's rows and the measured *pure* "
+        "policies (a learned policy acting alone, as every paper row does). Not ranked: "
+        "*shielded* rows (the policy's action ranking executed through the CS-PIBT collision "
+        "shield), *no learning* rows (PIBT on BFS distances), *centralised* planners and the "
+        "*baseline* policies."
     )
     return "\n".join(lines) + "\n"
 
@@ -278,9 +313,12 @@ def pogema_markdown(
     measured: Mapping[tuple[str, int], Sequence[Mapping[str, Any]]],
     planners: Sequence[str],
     published: Mapping[tuple[str, str, int], Mapping[str, float]] | None = None,
+    *,
+    kinds: Mapping[str, str] | None = None,
 ) -> str:
     """One table per agent count: mean CSR, ISR, SoC and makespan of the published methods over
-    exactly the maps that were measured, beside each measured planner.
+    exactly the maps that were measured, beside each measured planner (named with its kind,
+    ``kinds[planner]``, default `row_kind`).
 
     ``measured[(planner, agents)]`` is a list of per-instance dicts with ``map`` and the
     POGEMA-convention numbers ``CSR``, ``ISR``, ``SoC``, ``makespan`` (see `pogema_row`).
@@ -306,11 +344,15 @@ def pogema_markdown(
             rows = list(measured.get((planner, agents), []))
             cells = [_format(_mean_of(rows, key), 3 if key in ("CSR", "ISR") else 1)
                      for key in ("CSR", "ISR", "SoC", "makespan")]
-            lines.append(f"| {planner} (measured) | " + " | ".join(cells) + " |")
+            kind = (kinds or {}).get(planner) or row_kind(planner)
+            lines.append(f"| {planner} (measured, {kind}) | " + " | ".join(cells) + " |")
         lines.append("")
     lines.append(
         "Means over the listed maps, all episodes (POGEMA's convention): SoC and makespan count "
-        "an agent's arrival step + 1 and an unfinished agent as the 128-step cap."
+        "an agent's arrival step + 1 and an unfinished agent as the 128-step cap. SCRIMP's "
+        "published results are not a bare policy: they come from its own conflict resolution "
+        "(value-based tie-breaking) over sampled actions, so they compare with *shielded* rows; "
+        "*pure* rows are the policy acting alone, *no learning* rows PIBT on BFS distances."
     )
     return "\n".join(lines) + "\n"
 

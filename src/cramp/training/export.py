@@ -7,9 +7,9 @@ weights to a smaller dtype (half precision by default) and adds a ``provenance``
 where the weights came from (the run, its frames and wall time, the command).
 
 The file is a checkpoint in the same format (``format``, ``schema_version``, SHA-256 ``digest``;
-see :mod:`cramp.training.checkpoint`), so ``checkpoint.load`` verifies it and
-:func:`cramp.training.policy_planner.load_policy` runs it unchanged: ``load_state_dict`` copies
-the half-precision tensors into the network's float32 parameters.
+see :mod:`cramp.policy.checkpoint`), so ``checkpoint.load`` verifies it and
+:func:`cramp.policy.load_policy` runs it unchanged: ``load_state_dict`` copies the
+half-precision tensors into the network's float32 parameters.
 """
 
 from __future__ import annotations
@@ -21,8 +21,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import yaml
 
+from cramp.models import build_policy
+from cramp.policy.checkpoint import exported_summary
+from cramp.policy.loading import resolve_checkpoint
+from cramp.policy.stored import stored_policy_config
 from cramp.training import checkpoint as ckpt
 
 __all__ = ["DTYPES", "MAX_POLICY_BYTES", "export_policy", "exported_summary"]
@@ -87,11 +90,7 @@ def _cast_state(model: Mapping[str, Any], dtype: torch.dtype, where: Path) -> di
 def _parameter_count(config_yaml: str, model: Mapping[str, Any], where: Path) -> int:
     """Rebuild the network from the stored config and load ``model`` into it (strictly), so a
     file that ``load_policy`` could not run is never written; returns its parameter count."""
-    from cramp.models import build_policy
-    from cramp.training.config import build_config
-
-    cfg = build_config(yaml.safe_load(config_yaml))
-    network = build_policy(cfg.model, 1).network
+    network = build_policy(stored_policy_config(config_yaml, str(where)).model, 1).network
     try:
         network.load_state_dict(model)
     except RuntimeError as err:
@@ -161,8 +160,6 @@ def export_policy(
     optimizer, loss state or RNG. The write is atomic. A file larger than ``max_bytes`` is
     refused with ``ValueError`` before anything is written (an existing ``out`` is kept).
     """
-    from cramp.training.policy_planner import resolve_checkpoint
-
     if source is None:
         raise ValueError("export_policy: 'source' must be a checkpoint file or a run folder")
     if isinstance(max_bytes, bool) or not isinstance(max_bytes, int) or max_bytes < 1:
@@ -199,15 +196,3 @@ def export_policy(
     ckpt.atomic_torch_save(body, out)
     ckpt.load(out)  # read back through the verifying loader: the file on disk is usable
     return out
-
-
-def exported_summary(path: str | Path) -> dict[str, Any]:
-    """The ``provenance`` of an exported policy file plus its ``path`` and ``size_bytes``;
-    the file is verified (format, digest) first."""
-    path = Path(path)
-    provenance = ckpt.load(path).get("provenance")
-    if not isinstance(provenance, Mapping):
-        raise ckpt.CheckpointError(
-            f"{path}: no 'provenance' record (not written by python -m cramp.export)"
-        )
-    return {**provenance, "path": str(path), "size_bytes": path.stat().st_size}

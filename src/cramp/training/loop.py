@@ -32,6 +32,8 @@ import yaml
 from torchrl.modules import set_recurrent_mode
 
 from cramp.models import build_policy
+from cramp.policy.loading import resolve_checkpoint
+from cramp.policy.rollout import greedy_episodes
 from cramp.training import checkpoint as ckpt
 from cramp.training.collectors import (
     CollectorWorkerError,
@@ -50,7 +52,6 @@ from cramp.training.objective import build_objective, total_loss
 from cramp.training.preemption import hand_over, requeue_signal
 from cramp.training.provenance import collection_metrics
 from cramp.training.rng import capture_rng_state, restore_rng_state, seed_everything
-from cramp.training.rollout import greedy_episodes
 
 EXIT_OK = 0
 
@@ -177,8 +178,6 @@ class Trainer:
         dir; an exported half-precision file too, ``load_state_dict`` casts) before the first
         update. Weights only: the optimizer, counters and RNG streams start fresh. A checkpoint
         of a differently shaped model is refused, naming the differing ``model`` fields."""
-        from cramp.training.policy_planner import resolve_checkpoint
-
         path = resolve_checkpoint(source)
         payload = ckpt.load(path)
         stored = (yaml.safe_load(payload["config_yaml"]) or {}).get("model") or {}

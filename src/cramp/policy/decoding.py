@@ -1,0 +1,177 @@
+"""How a learned policy's logits become actions: decoding, action masks and the shield choice.
+
+The network (paper III-B, Fig. 3) outputs five logits per agent. Turning them into moves is a
+choice of the user, not of the weights (CS-PIBT, Veerapaneni et al., ICAPS 2024):
+
+- ``decode``: ``"greedy"`` takes the best-scored action (the paper's evaluation, PRIMAL's
+  tester); ``"sample"`` draws from ``softmax(logits / temperature)`` (SCRIMP, MAPF-GPT and
+  Follower sample at test time), seeded so the same seed gives the same paths.
+- ``mask``: ``"valid"`` scores only PRIMAL's valid actions (no stepping back, no stepping into
+  a cell held *now*: the env's ``("agents", "action_mask")``); ``"walls"`` removes only moves
+  into obstacles or off the map, read from the agent's own observation (channel 3 at the four
+  cells next to it); ``"none"`` scores all five.
+- ``shield``: ``"none"`` executes the decoded action as is; ``"pibt"`` hands the whole ranking
+  to the CS-PIBT shield (:mod:`cramp.experts.shield`), which returns collision-free moves.
+
+Every decoding writes ``("agents", "action_order")``: the five actions of each agent, best
+first (sampling draws the order without replacement by the Gumbel-top-k trick), allowed actions
+before masked ones. ``("agents", "action")`` is its first entry, so ``greedy`` with ``valid`` is
+exactly the argmax of the masked logits that the policy was always evaluated with.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+
+from cramp.envs.observe import CHANNEL_OBSTACLES
+from cramp.models import CrampModules, keys
+
+__all__ = [
+    "ACTION_ORDER",
+    "DECODES",
+    "MASKS",
+    "SHIELDS",
+    "ActionDecoder",
+    "Execution",
+    "acting_policy",
+]
+
+DECODES = ("greedy", "sample")
+MASKS = ("valid", "walls", "none")
+SHIELDS = ("none", "pibt")
+
+ACTION_ORDER = keys.agent_key("action_order")
+"""int64 ``[*B, A, 5]``: each agent's actions, most preferred first."""
+
+# The cell each move leads to, as (row, col) offsets from the agent's window cell.
+_MOVE_OFFSETS = ((-1, 0), (1, 0), (0, -1), (0, 1))
+
+
+@dataclass(frozen=True)
+class Execution:
+    """How a policy acts: ``decode``, ``temperature`` (sample only), ``mask``, ``shield`` and the
+    ``seed`` of the sampling and of the shield's tie-breaks. The defaults are the pure policy as
+    the paper evaluates it (docs/evaluation.md, "Executing a learned policy")."""
+
+    decode: str = "greedy"
+    temperature: float = 1.0
+    mask: str = "valid"
+    shield: str = "none"
+    seed: int = 0
+
+    def problems(self) -> list[str]:
+        """Every invalid argument, one message each, naming it and the allowed values."""
+        out = []
+        for name, allowed in (("decode", DECODES), ("mask", MASKS), ("shield", SHIELDS)):
+            value = getattr(self, name)
+            if value not in allowed:
+                out.append(
+                    f"argument '{name}': unknown value {value!r}; allowed: {', '.join(allowed)}"
+                )
+        t = self.temperature
+        if (
+            isinstance(t, bool)
+            or not isinstance(t, numbers.Real)
+            or not math.isfinite(t)
+            or t <= 0
+        ):
+            out.append(f"argument 'temperature' must be a finite number > 0, got {t!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral):
+            out.append(f"argument 'seed' must be an integer, got {self.seed!r}")
+        return out
+
+    def validate(self) -> Execution:
+        """Raise one ``ValueError`` listing every invalid argument; return ``self`` if valid."""
+        problems = self.problems()
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    @property
+    def shielded(self) -> bool:
+        """True when a collision shield changes the decoded actions (not the pure policy)."""
+        return self.shield != "none"
+
+    def label(self) -> str:
+        """A short name such as ``greedy/valid`` or ``sample(T=0.5)/walls+pibt``."""
+        decode = self.decode if self.decode == "greedy" else f"sample(T={self.temperature:g})"
+        shield = "" if self.shield == "none" else f"+{self.shield}"
+        return f"{decode}/{self.mask}{shield}"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "decode": self.decode,
+            "temperature": float(self.temperature),
+            "mask": self.mask,
+            "shield": self.shield,
+            "seed": int(self.seed),
+        }
+
+
+class ActionDecoder(nn.Module):
+    """``(logits, action_mask, observation) -> (action, action_order)`` under an `Execution`.
+
+    Deterministic in any TorchRL exploration mode (a collector's ``RANDOM`` context cannot turn
+    greedy decoding into sampling); sampling uses its own seeded generator.
+    """
+
+    def __init__(self, execution: Execution, fov: int) -> None:
+        super().__init__()
+        self.execution = execution.validate()
+        self.center = int(fov) // 2
+        self.generator = torch.Generator().manual_seed(int(execution.seed))
+
+    def allowed(self, action_mask: torch.Tensor, observation: torch.Tensor) -> torch.Tensor:
+        """bool ``[*B, A, 5]``: the actions the mask leaves to the ranking (stay always)."""
+        kind = self.execution.mask
+        if kind == "valid":
+            return action_mask.to(torch.bool)
+        if kind == "none":
+            return torch.ones_like(action_mask, dtype=torch.bool)
+        walls = observation[..., CHANNEL_OBSTACLES, :, :]
+        c = self.center
+        blocked = [walls[..., c + dr, c + dc] != 0 for dr, dc in _MOVE_OFFSETS]
+        free = ~torch.stack(blocked, dim=-1)
+        return torch.cat([torch.ones_like(free[..., :1]), free], dim=-1)
+
+    def forward(
+        self, logits: torch.Tensor, action_mask: torch.Tensor, observation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        allowed = self.allowed(action_mask, observation)
+        score = logits.to(torch.float32)
+        if self.execution.decode == "sample":
+            uniform = torch.rand(score.shape, generator=self.generator).to(score.device)
+            tiny = torch.finfo(torch.float32).tiny
+            gumbel = -torch.log(-torch.log(uniform.clamp(tiny, 1.0 - 1e-7)))
+            score = score / float(self.execution.temperature) + gumbel
+        # Best score first (stable: ties keep the lower action index, as argmax does), then
+        # allowed actions before masked ones, each group still in score order.
+        order = torch.sort(score, dim=-1, descending=True, stable=True).indices
+        masked_last = (~allowed).gather(-1, order).to(torch.int8)
+        order = order.gather(-1, torch.sort(masked_last, dim=-1, stable=True).indices)
+        return order[..., 0], order
+
+
+def acting_policy(modules: CrampModules, execution: Execution, fov: int) -> TensorDictSequential:
+    """The network's trunk and logits head followed by an `ActionDecoder`: a TensorDict module
+    writing ``("agents", "action")``, ``("agents", "action_order")`` and the next recurrent
+    state (nothing else is kept)."""
+    decoder = TensorDictModule(
+        ActionDecoder(execution, fov),
+        in_keys=[keys.LOGITS, keys.ACTION_MASK, keys.OBSERVATION],
+        out_keys=[keys.ACTION, ACTION_ORDER],
+    )
+    next_state = [("next", *keys.STATE_H), ("next", *keys.STATE_C)]
+    return TensorDictSequential(
+        modules.trunk,
+        modules.logits_head,
+        decoder,
+        selected_out_keys=[keys.ACTION, ACTION_ORDER, *next_state],
+    )
