@@ -9,6 +9,7 @@ SUITES = {
     "env": "cramp.bench.env",
     "expert": "cramp.bench.expert",
     "train": "cramp.bench.train",
+    "shield": "cramp.bench.shield",
 }
 
 
