@@ -12,7 +12,7 @@ max_steps: null          # null: the suite's protocol cap (256 on 20x20, see doc
 collision_system: null   # null: the suite's protocol (priority; soft for pogema_random)
 device: cpu
 render: 0                # GIF + SVG of the first K instances of every set
-seed: 0                  # the random baseline's seed; planner=policy's sampling/shield seed
+seed: 0                  # the random baseline's seed; policy's sampling, pibt's tie-breaks
 decode: greedy           # planner=policy: greedy (argmax) | sample (softmax(logits/temperature))
 temperature: 1.0         # decode=sample only; > 0
 mask: valid              # planner=policy: valid (PRIMAL's mask) | walls (obstacles only) | none

@@ -117,14 +117,13 @@ register_planner(
 )
 register_planner("lacam", "cramp.experts.lacam:plan", options=("seed",), defaults={"seed": 0})
 # PIBT with no learning, executed step by step under the protocol (the baseline a learned
-# policy must beat): its executed paths never conflict but may not reach the goals. Its plan
-# function checks its own arguments before it runs anything.
+# policy must beat): its executed paths never conflict (a conflict is a bug), but may stop
+# short of the goals at max_steps. Its plan function checks its own arguments first.
 register_planner(
     "pibt",
     "cramp.experts.pibt_planner:plan",
     options=("collision_system", "max_steps", "seed"),
     defaults={"collision_system": "priority", "max_steps": 256, "seed": 0},
-    collision_free=False,
 )
 # The learned policy runs in the env. Registered lazily, so `import cramp.planning` does not
 # import torch; its executed paths may fail to reach the goals but never conflict (the env's

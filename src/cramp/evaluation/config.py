@@ -52,7 +52,7 @@ class EvaluationConfig:
     collision_system: str | None = None
     device: str = "cpu"
     render: int = 0
-    # The random baseline's seed, and the sampling / shield seed of planner=policy.
+    # The random baseline's seed, planner=policy's sampling seed, planner=pibt's tie-breaks.
     seed: int = 0
     progress: bool = True
     # How planner=policy acts (cramp.policy.Execution; docs/evaluation.md).

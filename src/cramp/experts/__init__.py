@@ -28,6 +28,8 @@ _SUBMODULES = {
     "lacam",
     "odrmstar",
     "pibt",
+    "pibt_planner",
+    "shield",
     "solution",
     "validation",
 }

@@ -5,7 +5,9 @@ neighbouring cell (or its own cell) closest to its goal. An agent that wants a c
 agent without a move yet lends it its priority (*inheritance*): the occupant must move first, and
 when it cannot, the requester tries its next-best cell (*backtracking*). LaCAM (Okumura, AAAI
 2023) uses this one-step planner as its configuration generator, with some agents' next cells
-fixed in advance by the search's constraints (`cramp.experts.lacam`).
+fixed in advance by the search's constraints (`cramp.experts.lacam`). The CS-PIBT collision
+shield (`cramp.experts.shield`) calls the same kernel with the candidate order of every agent
+given by the caller (``preset``: a policy's or BFS action preferences) instead of goal distances.
 
 Cells are flat indices ``row * width + col``; all arrays here are preallocated by the caller so
 one step allocates nothing. The recursion of the paper is an explicit stack because numba's
