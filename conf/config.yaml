@@ -89,3 +89,6 @@ pretrain:
   # >0: a DAgger round trains on its new batches plus a seeded sample of older ones, this many
   # in all (0: one epoch over every batch so far, slower with every round).
   round_batches: 32
+  # null or lacam / odrmstar: labels the demonstrations and DAgger states `planner` does not
+  # solve in its limit (LaCAM behind ODrM* answers dense teams in ms); labels counted by source.
+  fallback_planner: null

@@ -468,3 +468,48 @@ def test_corrections_do_not_plan_for_finished_episodes(monkeypatch):
     assert valid[0].tolist() == [True, False, False, False, False, False]
     assert bool(valid[1:].all())
     assert len(calls) == 1 + 2 * 6  # env 0 once, envs 1 and 2 at every step
+
+
+def test_fallback_labeller_answers_where_the_planner_does_not(monkeypatch):
+    """DAgger labels per state: ODrM* first, LaCAM where ODrM* gives no answer; every label is
+    counted by its source, and a fallback label is LaCAM's own first joint action."""
+    import cramp.experts as experts
+    from cramp.instances import Instance, random_instance
+
+    real = experts.demonstration
+
+    class TimedOut:  # what a demonstration that found no plan in its limit reports
+        ok = False
+        num_steps = 0
+
+    def odrmstar_times_out(instance, planner, **kwargs):
+        if planner == "odrmstar":
+            return TimedOut()
+        return real(instance, planner=planner, **kwargs)
+
+    monkeypatch.setattr(experts, "demonstration", odrmstar_times_out)
+    rng = np.random.default_rng(3)
+    instances = [random_instance(10, 0.2, 6, rng) for _ in range(3)]
+    goals_done = Instance(instances[0].grid, instances[0].goals, instances[0].goals)
+    instances.append(goals_done)
+    positions = np.stack([np.asarray(i.starts) for i in instances])
+    counts: dict[str, int] = {}
+    labels, answered = P._expert_first_actions(instances, positions, "odrmstar", "priority",
+                                               2.0, 2.0, fallback="lacam", counts=counts)
+    assert answered.all()
+    assert counts == {"lacam": 3, "on_goal": 1}
+    for b in range(3):
+        expected = real(instances[b], planner="lacam", collision_system="priority",
+                        time_limit=2.0)
+        np.testing.assert_array_equal(labels[b], expected.actions[0])
+    # Without a fallback the same states go unlabelled, and are counted as missing.
+    counts = {}
+    _, answered = P._expert_first_actions(instances, positions, "odrmstar", "priority", 2.0,
+                                          2.0, counts=counts)
+    assert answered.tolist() == [False, False, False, True]
+    assert counts == {"missing": 3, "on_goal": 1}
+
+
+def test_fallback_planner_is_validated():
+    with pytest.raises(ConfigError, match="fallback_planner"):
+        build_config({"pretrain": {"fallback_planner": "cbs"}})

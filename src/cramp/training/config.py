@@ -385,6 +385,11 @@ class PretrainConfig:
     dir) loads the model weights before the phase on a fresh start (the model config must
     match). ``round_batches`` > 0 caps a DAgger round's epoch at that many batches: the round's
     new ones plus a seeded uniform sample of the older ones (0 = every batch so far).
+    ``fallback_planner`` (null or an expert planner) labels the demonstrations and DAgger
+    states that ``planner`` does not solve within its limit (LaCAM behind ODrM*: it answers
+    dense and large teams in milliseconds); the logs count labels by source
+    (``pretrain/labels_<planner>``, ``labels_on_goal``, ``labels_missing``). A DAgger round cut
+    by ``max_minutes`` still trains one capped epoch on what it labelled.
     """
 
     episodes: int = 3000
@@ -406,6 +411,7 @@ class PretrainConfig:
     mixture: list[MixtureComponent] = field(default_factory=list)
     init_from: str | None = None
     round_batches: int = 32
+    fallback_planner: str | None = None
 
     def problems(self) -> list[str]:
         out = self._mixture_structure_problems()
@@ -440,6 +446,9 @@ class PretrainConfig:
             out.append("only=true needs episodes > 0 (there would be nothing to train)")
         if self.init_from is not None and not self.init_from:
             out.append("init_from must be null or a checkpoint file / run dir")
+        if self.fallback_planner is not None and self.fallback_planner not in EXPERT_PLANNERS:
+            out.append(f"fallback_planner must be null or one of {EXPERT_PLANNERS}, "
+                       f"got {self.fallback_planner!r}")
         return out
 
     def _mixture_structure_problems(self) -> list[str]:

@@ -104,8 +104,9 @@ class DemonstrationSet:
 
 
 def _meta(env_cfg: TrainEnvConfig, planner: str, seed: int, time_limit: float,
-          inflation: float) -> dict[str, Any]:
+          inflation: float, fallback: str | None = None) -> dict[str, Any]:
     return {
+        "fallback_planner": fallback,
         "format": FORMAT,
         "size": int(env_cfg.size),
         "density": float(env_cfg.density),
@@ -126,12 +127,15 @@ def generate_demonstrations(
     seed: int,
     time_limit: float = 5.0,
     inflation: float = 2.0,
+    fallback: str | None = None,
 ) -> DemonstrationSet:
     """``episodes`` expert episodes on fresh random instances of ``env_cfg``'s distribution.
 
-    Instances come from ``default_rng(seed)``. An expert failure, an unreplayable plan or a
-    plan longer than ``env_cfg.max_steps`` (a training episode would cut it) is skipped and
-    counted in ``meta["failures"]``; generation gives up after ``3 * episodes + 10`` attempts.
+    Instances come from ``default_rng(seed)``. Where ``planner`` fails, ``fallback`` (when
+    given, e.g. LaCAM behind ODrM*) plans the instance instead; ``meta["labels"]`` counts the
+    episodes by planner. An expert failure, an unreplayable plan or a plan longer than
+    ``env_cfg.max_steps`` (a training episode would cut it) is skipped and counted in
+    ``meta["failures"]``; generation gives up after ``3 * episodes + 10`` attempts.
     """
     from cramp.experts import demonstration
     from cramp.instances import random_instance
@@ -139,9 +143,10 @@ def generate_demonstrations(
     if episodes < 1:
         raise ValueError(f"generate_demonstrations: episodes must be >= 1, got {episodes}")
     rng = np.random.default_rng(seed)
-    options = {"inflation": inflation} if planner == "odrmstar" else {}
+    options = _options(planner, inflation)
     kept: list[tuple[Any, np.ndarray]] = []
     failures = attempts = 0
+    labels = {planner: 0, **({fallback: 0} if fallback else {})}
     while len(kept) < episodes:
         if attempts >= 3 * episodes + 10:
             raise RuntimeError(
@@ -154,17 +159,25 @@ def generate_demonstrations(
         instance = random_instance(env_cfg.size, env_cfg.density, env_cfg.num_agents, rng)
         demo = demonstration(instance, planner=planner, collision_system=env_cfg.collision_system,
                              time_limit=time_limit, **options)
-        if not demo.ok or not 0 < demo.num_steps <= env_cfg.max_steps:
+        used = planner
+        if not _usable(demo, env_cfg.max_steps) and fallback is not None:
+            demo = demonstration(instance, planner=fallback,
+                                 collision_system=env_cfg.collision_system, time_limit=time_limit,
+                                 **_options(fallback, inflation))
+            used = fallback
+        if not _usable(demo, env_cfg.max_steps):
             failures += 1
             continue
+        labels[used] += 1
         kept.append((instance, demo.actions))
     longest = max(a.shape[0] for _, a in kept)
     num_agents = env_cfg.num_agents
     actions = np.zeros((episodes, longest, num_agents), dtype=np.int64)
     for e, (_, acts) in enumerate(kept):
         actions[e, : acts.shape[0]] = acts
-    meta = _meta(env_cfg, planner, seed, time_limit, inflation)
+    meta = _meta(env_cfg, planner, seed, time_limit, inflation, fallback)
     meta["failures"] = failures
+    meta["labels"] = labels
     return DemonstrationSet(
         grids=np.stack([np.asarray(i.grid, dtype=bool) for i, _ in kept]),
         starts=np.stack([np.asarray(i.starts, dtype=np.int64) for i, _ in kept]),
@@ -173,6 +186,14 @@ def generate_demonstrations(
         lengths=np.asarray([a.shape[0] for _, a in kept], dtype=np.int64),
         meta=meta,
     )
+
+
+def _options(planner: str, inflation: float) -> dict[str, Any]:
+    return {"inflation": inflation} if planner == "odrmstar" else {}
+
+
+def _usable(demo: Any, max_steps: int) -> bool:
+    return bool(demo.ok and 0 < demo.num_steps <= max_steps)
 
 
 def save_demonstrations(data: DemonstrationSet, path: str | Path) -> Path:
@@ -217,6 +238,7 @@ def obtain_demonstrations(
     time_limit: float,
     inflation: float,
     cache: str | Path | None,
+    fallback: str | None = None,
 ) -> tuple[DemonstrationSet, str]:
     """The set from ``cache`` when it was made the same way with at least ``episodes``
     episodes, else a freshly generated one (written to ``cache`` when given).
@@ -224,7 +246,7 @@ def obtain_demonstrations(
     Returns ``(set, "cache" | "generated")``. A cache made differently raises ``ValueError``
     naming the differing fields rather than being overwritten.
     """
-    wanted = _meta(env_cfg, planner, seed, time_limit, inflation)
+    wanted = _meta(env_cfg, planner, seed, time_limit, inflation, fallback)
     if cache is not None and Path(cache).is_file():
         data = load_demonstrations(cache)
         differing = sorted(k for k, v in wanted.items() if data.meta.get(k) != v)
@@ -236,7 +258,8 @@ def obtain_demonstrations(
             )
         if len(data) >= episodes:
             return data.head(episodes), "cache"
-    data = generate_demonstrations(env_cfg, episodes, planner, seed, time_limit, inflation)
+    data = generate_demonstrations(env_cfg, episodes, planner, seed, time_limit, inflation,
+                                   fallback)
     if cache is not None:
         save_demonstrations(data, cache)
     return data, "generated"
@@ -419,29 +442,42 @@ def behaviour_cloning(
 def _expert_first_actions(
     instances: Sequence[Any], positions: np.ndarray, planner: str, collision_system: str,
     time_limit: float, inflation: float, live: np.ndarray | None = None,
+    fallback: str | None = None, counts: dict[str, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The expert's next joint action from each env's current configuration (``[B, A]``) and
     whether the expert answered (``[B]``; a failure or time-out leaves the row unlabelled).
-    Envs outside ``live`` (bool ``[B]``, default all) are not planned for and stay unanswered."""
+    Where ``planner`` does not answer within ``time_limit``, ``fallback`` (e.g. LaCAM, which
+    answers dense teams in milliseconds where ODrM* runs out of time) labels the state.
+    ``counts`` (when given) is incremented per label source: the planner names, ``"on_goal"``
+    (everyone on goal: stay) and ``"missing"``. Envs outside ``live`` (bool ``[B]``, default
+    all) are not planned for and stay unanswered (and uncounted)."""
     from cramp.experts import demonstration
     from cramp.instances import Instance
 
-    options = {"inflation": inflation} if planner == "odrmstar" else {}
     labels = np.zeros(positions.shape[:2], dtype=np.int64)
     answered = np.zeros(positions.shape[0], dtype=bool)
+    tally = counts if counts is not None else {}
     for b, instance in enumerate(instances):
         if live is not None and not live[b]:
             continue
         here = positions[b]
         if np.array_equal(here, np.asarray(instance.goals)):
             answered[b] = True  # everyone on goal: staying is the expert's action
+            tally["on_goal"] = tally.get("on_goal", 0) + 1
             continue
-        demo = demonstration(Instance(instance.grid, here, instance.goals), planner=planner,
-                             collision_system=collision_system, time_limit=time_limit,
-                             **options)
-        if demo.ok and demo.num_steps > 0:
-            labels[b] = demo.actions[0]
-            answered[b] = True
+        state = Instance(instance.grid, here, instance.goals)
+        source = "missing"
+        for expert in (planner, fallback):
+            if expert is None:
+                continue
+            demo = demonstration(state, planner=expert, collision_system=collision_system,
+                                 time_limit=time_limit, **_options(expert, inflation))
+            if demo.ok and demo.num_steps > 0:
+                labels[b] = demo.actions[0]
+                answered[b] = True
+                source = expert
+                break
+        tally[source] = tally.get(source, 0) + 1
     return labels, answered
 
 
@@ -456,6 +492,8 @@ def collect_corrections(
     time_limit: float,
     inflation: float,
     should_stop: Callable[[], bool] | None = None,
+    fallback: str | None = None,
+    counts: dict[str, int] | None = None,
 ) -> TensorDictBase:
     """One DAgger round (Ross et al. 2011): the greedy policy plays ``num_episodes`` fresh
     random instances (at most ``env_cfg.max_steps`` steps); at every step the expert plans from
@@ -468,7 +506,8 @@ def collect_corrections(
     policy drifts into (agents face to face, a follower that stopped) are where greedy episodes
     fail, and these rounds label exactly those. Returns an ``[E, T]`` batch like
     :func:`replay_demonstrations` (``step_valid`` marks steps before each episode's end that the
-    expert answered; no ``("agents","return")``).
+    expert answered; no ``("agents","return")``). ``fallback`` and ``counts``: see
+    :func:`_expert_first_actions` (the labeller per state, and its labels by source).
     """
     from cramp.instances import random_instance
 
@@ -488,7 +527,7 @@ def collect_corrections(
             # not labelled (``valid``), so the expert, the round's main cost, skips them.
             label, answered = _expert_first_actions(
                 instances, positions, planner, env_cfg.collision_system, time_limit, inflation,
-                live,
+                live, fallback, counts,
             )
             td = greedy_policy(td)
             stepped, td = env.step_and_maybe_reset(td)
@@ -593,6 +632,12 @@ class PhaseReport:
     stopped: bool
 
 
+def _fallback(pre: Any, planner: str) -> str | None:
+    """The labeller behind ``planner`` (none when it is the planner itself)."""
+    fallback = pre.fallback_planner
+    return None if fallback is None or fallback == planner else fallback
+
+
 def run_pretraining(
     cfg: Any,
     modules: Any,
@@ -620,7 +665,8 @@ def run_pretraining(
     sources = set()
     for comp in components:
         data, source = obtain_demonstrations(comp.env, comp.episodes, comp.planner, comp.seed,
-                                             pre.time_limit, cfg.expert.inflation, comp.cache)
+                                             pre.time_limit, cfg.expert.inflation, comp.cache,
+                                             _fallback(pre, comp.planner))
         # Batches of different team sizes share the list: ImitationLoss reduces per batch.
         replayed = replay_demonstrations(data, comp.env, cfg.model, pre.batch_episodes,
                                          cfg.loss.gamma)
@@ -628,8 +674,10 @@ def run_pretraining(
         episodes += len(data)
         sources.add(source)
         label = "" if comp.name == "env" else f" [{comp.name}]"
+        by_source = ", ".join(f"{k} {v}" for k, v in (data.meta.get("labels") or {}).items())
         print(f"pretrain{label}: {len(data)} demonstrations ({source}: {comp.cache}), "
-              f"expert failures {data.meta.get('failures', 0)}, {len(replayed)} batches, "
+              f"expert failures {data.meta.get('failures', 0)}"
+              f"{f' (by planner: {by_source})' if by_source else ''}, {len(replayed)} batches, "
               f"{time.monotonic() - began:.1f} s", flush=True)
     source = sources.pop() if len(sources) == 1 else "cache+generated"
     round_rng = np.random.default_rng(derive_seed(seed, "round_batches"))
@@ -646,6 +694,7 @@ def run_pretraining(
         return average.applied() if average is not None else contextlib.nullcontext()
     updates = rounds = 0
     last: dict[str, float] = {}
+    label_counts: dict[str, int] = {}
 
     def keep(row: dict[str, float]) -> None:
         last.clear()
@@ -653,6 +702,8 @@ def run_pretraining(
 
     def report(stage: str) -> None:
         row = {f"pretrain/{k}": v for k, v in last.items() if k != "epoch"}
+        # DAgger labels so far, by source (planner name, on_goal, missing).
+        row.update({f"pretrain/labels_{k}": float(v) for k, v in label_counts.items()})
         row.update({"pretrain/round": float(rounds), "pretrain/updates": float(updates),
                     "pretrain/seconds": time.monotonic() - began})
         if evaluate is not None:
@@ -681,7 +732,8 @@ def run_pretraining(
             corrections = collect_corrections(
                 modules.greedy_policy, comp.env, cfg.model, pre.dagger_episodes,
                 seed + 1 + rounds, comp.planner, pre.dagger_time_limit, cfg.expert.inflation,
-                should_stop=out_of_time,
+                should_stop=out_of_time, fallback=_fallback(pre, comp.planner),
+                counts=label_counts,
             )
         new = _split_by_length(corrections, max(1, pre.batch_episodes // 2))
         batches.extend(new)
@@ -693,8 +745,11 @@ def run_pretraining(
             for group in optimizer.param_groups:
                 group["lr"] = pre.lr * (0.25 + 0.75 * left)
         this_round = _round_batches(batches, len(new), pre.round_batches, round_rng)
+        # A round cut by the budget still trains on what it labelled (its corrections cost the
+        # most; dropping them wasted the last, hardest round): the deadline does not cut this
+        # epoch, which overruns the budget by at most one capped epoch. A stop request does.
         done = behaviour_cloning(loss, optimizer, this_round, cfg.model, 1,
-                                 cfg.optim.max_grad_norm, deadline, should_stop, keep,
+                                 cfg.optim.max_grad_norm, None, should_stop, keep,
                                  seed + rounds, average)
         updates += int(done["updates"])
         report(f"round {rounds}" if len(components) == 1 else f"round {rounds} [{comp.name}]")
