@@ -92,3 +92,12 @@ pretrain:
   # null or lacam / odrmstar: labels the demonstrations and DAgger states `planner` does not
   # solve in its limit (LaCAM behind ODrM* answers dense teams in ms); labels counted by source.
   fallback_planner: null
+  # Hard-state relabelling in every DAgger round (0: off): every relabel_every steps the
+  # relabel_planner solves the policy's state; each episode's worst window (more than
+  # relabel_threshold steps lost against the expert) becomes an expert episode from there,
+  # at most relabel_share of all batches.
+  relabel_every: 0
+  relabel_threshold: 3
+  relabel_share: 0.25
+  relabel_planner: lacam
+  relabel_time_limit: 2.0

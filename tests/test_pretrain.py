@@ -513,3 +513,60 @@ def test_fallback_labeller_answers_where_the_planner_does_not(monkeypatch):
 def test_fallback_planner_is_validated():
     with pytest.raises(ConfigError, match="fallback_planner"):
         build_config({"pretrain": {"fallback_planner": "cbs"}})
+
+
+def _stalled_and_expert_traces():
+    """Two episodes on one instance: one policy that never moves, one that follows LaCAM's own
+    plan step by step."""
+    import cramp.experts as experts
+    from cramp.instances import Instance
+
+    grid = np.zeros((8, 8), dtype=bool)
+    grid[3, 1:7] = True
+    instance = Instance(grid, [(0, 0), (7, 7), (0, 7)], [(7, 0), (0, 6), (6, 7)])
+    plan = experts.demonstration(instance, planner="lacam", collision_system="priority",
+                                 time_limit=2.0)
+    assert plan.ok
+    horizon = 24
+    stalled = np.repeat(np.asarray(instance.starts)[None], horizon, axis=0)
+    followed = np.empty_like(stalled)
+    here = np.asarray(instance.starts).copy()
+    deltas = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]])
+    for t in range(horizon):
+        followed[t] = here
+        if t < plan.num_steps:
+            here = here + deltas[plan.actions[t]]
+    live = np.ones((2, horizon), dtype=bool)
+    live[1, plan.num_steps + 1:] = False  # the expert-following episode ended on its goals
+    trace = {"instances": [instance, instance], "positions": np.stack([stalled, followed]),
+             "live": live}
+    return instance, plan, trace
+
+
+def test_hard_state_relabelling_takes_the_stall_and_labels_it_with_the_expert():
+    instance, plan, trace = _stalled_and_expert_traces()
+    env_cfg = dataclasses.replace(ENV, size=8, num_agents=3, max_steps=64)
+    hard = P.hard_state_demonstrations(trace, env_cfg, "lacam", every=4, threshold=3,
+                                       time_limit=2.0, inflation=2.0)
+    # Only the stalled episode lost ground (4 steps per window); the one that moved as the
+    # expert did lost none.
+    assert hard is not None and len(hard) == 1
+    np.testing.assert_array_equal(hard.starts[0], np.asarray(instance.starts))
+    np.testing.assert_array_equal(hard.goals[0], np.asarray(instance.goals))
+    # Expert-consistent labels: the relabelled episode is the expert's own plan from there.
+    assert int(hard.lengths[0]) == plan.num_steps
+    np.testing.assert_array_equal(hard.actions[0, : plan.num_steps], plan.actions)
+    # It replays to the goals like any demonstration.
+    batches = P.replay_demonstrations(hard, env_cfg, TINY, 4, 0.95)
+    assert len(batches) == 1
+    # A threshold above what the stall lost keeps nothing.
+    assert P.hard_state_demonstrations(trace, env_cfg, "lacam", every=4, threshold=4,
+                                       time_limit=2.0, inflation=2.0) is None
+
+
+def test_relabel_settings_are_validated():
+    with pytest.raises(ConfigError) as caught:
+        build_config({"pretrain": {"relabel_every": -1, "relabel_share": 0.0,
+                                   "relabel_planner": "cbs"}})
+    text = str(caught.value)
+    assert "relabel_every" in text and "relabel_share" in text and "relabel_planner" in text

@@ -390,6 +390,13 @@ class PretrainConfig:
     dense and large teams in milliseconds); the logs count labels by source
     (``pretrain/labels_<planner>``, ``labels_on_goal``, ``labels_missing``). A DAgger round cut
     by ``max_minutes`` still trains one capped epoch on what it labelled.
+
+    ``relabel_every`` > 0 adds hard-state relabelling to every DAgger round
+    (:func:`cramp.training.pretrain.hard_state_demonstrations`): every that many steps the
+    ``relabel_planner`` (``relabel_time_limit`` s) solves the state the policy reached, and each
+    episode's worst window (more than ``relabel_threshold`` steps lost against the expert)
+    becomes an expert episode from that state; such episodes are at most ``relabel_share`` of
+    the batches.
     """
 
     episodes: int = 3000
@@ -412,6 +419,11 @@ class PretrainConfig:
     init_from: str | None = None
     round_batches: int = 32
     fallback_planner: str | None = None
+    relabel_every: int = 0
+    relabel_threshold: int = 3
+    relabel_share: float = 0.25
+    relabel_planner: str = "lacam"
+    relabel_time_limit: float = 2.0
 
     def problems(self) -> list[str]:
         out = self._mixture_structure_problems()
@@ -446,6 +458,17 @@ class PretrainConfig:
             out.append("only=true needs episodes > 0 (there would be nothing to train)")
         if self.init_from is not None and not self.init_from:
             out.append("init_from must be null or a checkpoint file / run dir")
+        for name in ("relabel_every", "relabel_threshold"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 0:
+                out.append(f"{name} must be an integer >= 0, got {value!r}")
+        if not _is_number(self.relabel_share) or not 0 < self.relabel_share <= 1:
+            out.append(f"relabel_share must be in (0, 1], got {self.relabel_share!r}")
+        if not _is_number(self.relabel_time_limit) or self.relabel_time_limit <= 0:
+            out.append(f"relabel_time_limit must be > 0, got {self.relabel_time_limit!r}")
+        if self.relabel_planner not in EXPERT_PLANNERS:
+            out.append(f"relabel_planner must be one of {EXPERT_PLANNERS}, "
+                       f"got {self.relabel_planner!r}")
         if self.fallback_planner is not None and self.fallback_planner not in EXPERT_PLANNERS:
             out.append(f"fallback_planner must be null or one of {EXPERT_PLANNERS}, "
                        f"got {self.fallback_planner!r}")

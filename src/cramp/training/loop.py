@@ -42,7 +42,13 @@ from cramp.training.collectors import (
     next_batch,
     sequences,
 )
-from cramp.training.config import ConfigError, TrainConfig, flatten, to_plain_dict
+from cramp.training.config import (
+    EXPERT_PLANNERS,
+    ConfigError,
+    TrainConfig,
+    flatten,
+    to_plain_dict,
+)
 from cramp.training.curriculum_feedback import CurriculumFeedback
 from cramp.training.curriculum_feedback import csv_columns as curriculum_csv_columns
 from cramp.training.demonstrations import with_expert_override
@@ -457,6 +463,8 @@ def _csv_columns() -> list[str]:
         "pretrain/round", "pretrain/updates", "pretrain/seconds", "pretrain/loss_imitation",
         "pretrain/loss_valid", "pretrain/loss_blocking", "pretrain/loss_critic",
         "pretrain/accuracy",
+        *(f"pretrain/labels_{k}" for k in (*EXPERT_PLANNERS, "on_goal", "missing")),
+        "pretrain/relabelled_episodes",
         *(f"eval/{k}" for k in evaluation),
     ]
 

@@ -170,14 +170,19 @@ def generate_demonstrations(
             continue
         labels[used] += 1
         kept.append((instance, demo.actions))
-    longest = max(a.shape[0] for _, a in kept)
-    num_agents = env_cfg.num_agents
-    actions = np.zeros((episodes, longest, num_agents), dtype=np.int64)
-    for e, (_, acts) in enumerate(kept):
-        actions[e, : acts.shape[0]] = acts
     meta = _meta(env_cfg, planner, seed, time_limit, inflation, fallback)
     meta["failures"] = failures
     meta["labels"] = labels
+    return _demonstration_set(kept, meta)
+
+
+def _demonstration_set(kept: Sequence[tuple[Any, np.ndarray]], meta: dict[str, Any]
+                       ) -> DemonstrationSet:
+    """``(instance, actions [S, A])`` pairs of one team size as a padded set."""
+    longest = max(a.shape[0] for _, a in kept)
+    actions = np.zeros((len(kept), longest, kept[0][1].shape[1]), dtype=np.int64)
+    for e, (_, acts) in enumerate(kept):
+        actions[e, : acts.shape[0]] = acts
     return DemonstrationSet(
         grids=np.stack([np.asarray(i.grid, dtype=bool) for i, _ in kept]),
         starts=np.stack([np.asarray(i.starts, dtype=np.int64) for i, _ in kept]),
@@ -494,6 +499,7 @@ def collect_corrections(
     should_stop: Callable[[], bool] | None = None,
     fallback: str | None = None,
     counts: dict[str, int] | None = None,
+    trace: dict[str, Any] | None = None,
 ) -> TensorDictBase:
     """One DAgger round (Ross et al. 2011): the greedy policy plays ``num_episodes`` fresh
     random instances (at most ``env_cfg.max_steps`` steps); at every step the expert plans from
@@ -508,6 +514,9 @@ def collect_corrections(
     :func:`replay_demonstrations` (``step_valid`` marks steps before each episode's end that the
     expert answered; no ``("agents","return")``). ``fallback`` and ``counts``: see
     :func:`_expert_first_actions` (the labeller per state, and its labels by source).
+    ``trace`` (when given) receives the round's ``instances``, the ``positions`` the policy
+    reached before every step (int64 ``[E, T, A, 2]``) and ``live`` (bool ``[E, T]``: the
+    episode had not ended), for :func:`hard_state_demonstrations`.
     """
     from cramp.instances import random_instance
 
@@ -518,11 +527,14 @@ def collect_corrections(
     td = env.reset()
     live = np.ones(num_episodes, dtype=bool)
     steps, labels, valid = [], [], []
+    visited, alive = [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(env_cfg.max_steps):
             if step > 0 and should_stop is not None and should_stop():
                 break
             positions = td.get(keys.agent_key("position")).cpu().numpy()
+            visited.append(positions.copy())
+            alive.append(live.copy())
             # Envs whose episode ended were auto-reset and replay their start: their steps are
             # not labelled (``valid``), so the expert, the round's main cost, skips them.
             label, answered = _expert_first_actions(
@@ -539,10 +551,68 @@ def collect_corrections(
             if not live.any():
                 break
     env.close()
+    if trace is not None:
+        trace.update(instances=instances, positions=np.stack(visited, axis=1),
+                     live=np.stack(alive, axis=1))
     batch = torch.stack(steps, dim=1)
     batch.set(EXPERT_ACTION, torch.stack(labels, dim=1))
     batch.set(STEP_VALID, torch.stack(valid, dim=1).unsqueeze(-1))
     return batch
+
+
+def hard_state_demonstrations(
+    trace: dict[str, Any],
+    env_cfg: TrainEnvConfig,
+    planner: str,
+    every: int,
+    threshold: int,
+    time_limit: float,
+    inflation: float,
+) -> DemonstrationSet | None:
+    """Expert episodes from the states where the policy fell furthest behind the expert.
+
+    The relabelling of MAPF-GPT's delta data generation (Andreychuk et al., 2025), on a DAgger
+    round's ``trace`` (:func:`collect_corrections`): every ``every`` steps of each episode the
+    expert (``planner``, ``time_limit``) solves the state the policy reached; a window from
+    ``t`` to ``t + every`` lost ``makespan(t + every) + every - makespan(t)`` steps against the
+    expert (0 when the policy moved as well as the expert, ``every`` when it stalled). The
+    start of each episode's worst window, when it lost more than ``threshold`` steps, becomes a
+    new episode: that state and the expert's whole plan from it (the plan already computed, so
+    its labels are exactly the expert's). Returns None when no episode had such a window.
+    """
+    from cramp.experts import demonstration
+    from cramp.instances import Instance
+
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    positions, live = trace["positions"], trace["live"]
+    kept: list[tuple[Any, np.ndarray]] = []
+    for e, instance in enumerate(trace["instances"]):
+        checkpoints = [t for t in range(0, positions.shape[1], every) if live[e, t]]
+        plans: dict[int, Any] = {}
+        for t in checkpoints:
+            state = Instance(instance.grid, positions[e, t], instance.goals)
+            if np.array_equal(positions[e, t], np.asarray(instance.goals)):
+                continue
+            demo = demonstration(state, planner=planner,
+                                 collision_system=env_cfg.collision_system,
+                                 time_limit=time_limit, **_options(planner, inflation))
+            if _usable(demo, env_cfg.max_steps):
+                plans[t] = (state, demo)
+        worst, start = threshold, None
+        for t in plans:
+            if t + every in plans:
+                lost = plans[t + every][1].num_steps + every - plans[t][1].num_steps
+                if lost > worst:
+                    worst, start = lost, t
+        if start is not None:
+            state, demo = plans[start]
+            kept.append((state, demo.actions))
+    if not kept:
+        return None
+    meta = {"format": FORMAT, "planner": planner, "relabelled": len(kept),
+            "num_agents": int(env_cfg.num_agents)}
+    return _demonstration_set(kept, meta)
 
 
 def _split_by_length(batch: TensorDictBase, size: int) -> list[TensorDictBase]:
@@ -695,6 +765,7 @@ def run_pretraining(
     updates = rounds = 0
     last: dict[str, float] = {}
     label_counts: dict[str, int] = {}
+    relabelled = relabelled_batches = 0
 
     def keep(row: dict[str, float]) -> None:
         last.clear()
@@ -704,6 +775,8 @@ def run_pretraining(
         row = {f"pretrain/{k}": v for k, v in last.items() if k != "epoch"}
         # DAgger labels so far, by source (planner name, on_goal, missing).
         row.update({f"pretrain/labels_{k}": float(v) for k, v in label_counts.items()})
+        if pre.relabel_every:
+            row["pretrain/relabelled_episodes"] = float(relabelled)
         row.update({"pretrain/round": float(rounds), "pretrain/updates": float(updates),
                     "pretrain/seconds": time.monotonic() - began})
         if evaluate is not None:
@@ -728,14 +801,29 @@ def run_pretraining(
         # The network does not depend on the team size, so one greedy module plays every
         # component's envs (their primers size the LSTM state).
         comp = components[rounds % len(components)]
+        trace: dict[str, Any] = {}
         with deployed():
             corrections = collect_corrections(
                 modules.greedy_policy, comp.env, cfg.model, pre.dagger_episodes,
                 seed + 1 + rounds, comp.planner, pre.dagger_time_limit, cfg.expert.inflation,
                 should_stop=out_of_time, fallback=_fallback(pre, comp.planner),
-                counts=label_counts,
+                counts=label_counts, trace=trace,
             )
         new = _split_by_length(corrections, max(1, pre.batch_episodes // 2))
+        if pre.relabel_every and trace and not out_of_time():
+            hard = hard_state_demonstrations(
+                trace, comp.env, pre.relabel_planner, pre.relabel_every,
+                pre.relabel_threshold, pre.relabel_time_limit, cfg.expert.inflation,
+            )
+            # Capped share of the data: the relabelled states are the hardest ones, and a set
+            # made mostly of them would forget the ordinary states the policy already solves.
+            room = int(pre.relabel_share * (len(batches) + len(new))) - relabelled_batches
+            if hard is not None and room > 0:
+                extra = replay_demonstrations(hard, comp.env, cfg.model, pre.batch_episodes,
+                                              cfg.loss.gamma)[:room]
+                new.extend(extra)
+                relabelled_batches += len(extra)
+                relabelled += len(hard)
         batches.extend(new)
         rounds += 1
         if deadline is not None:
