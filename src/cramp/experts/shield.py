@@ -195,16 +195,9 @@ def _shield_kernel(
             count = 0
             for k in range(5):
                 action = preferences[b, i, k]
-                r = row
-                c = col
-                if action == 1:
-                    r -= 1
-                elif action == 2:
-                    r += 1
-                elif action == 3:
-                    c -= 1
-                elif action == 4:
-                    c += 1
+                # The rules' own table (numba freezes the global array as a constant).
+                r = row + ACTION_DELTAS[action, 0]
+                c = col + ACTION_DELTAS[action, 1]
                 if r < 0 or r >= height or c < 0 or c >= width or obstacles[b, r, c]:
                     continue
                 candidates[i, count] = r * grid_width + c
