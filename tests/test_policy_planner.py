@@ -85,3 +85,17 @@ def test_evaluation_provider_falls_back_past_a_corrupt_latest(tmp_path: Path) ->
     assert policy is not None and transforms is not None
     with pytest.raises(ckpt.CheckpointError):
         load_checkpoint_provider(tmp_path / "empty")
+
+
+def test_a_policy_trained_with_the_blocking_penalty_runs(tmp_path: Path) -> None:
+    """The episodes of a trained policy switch blocking labels off, and with them the blocking
+    penalty its training used (the env refuses the penalty without labels)."""
+    cfg = TrainConfig(model=TINY)
+    cfg.env.reward.blocking_enabled = True
+    modules = build_policy(TINY, 4)
+    payload = {"config_yaml": yaml.safe_dump(to_plain_dict(cfg)),
+               "model": modules.network.state_dict()}
+    path = ckpt.save(tmp_path / "checkpoints", payload, frames=0, keep_last=1)
+    inst = random_instance(10, 0.1, 4, np.random.default_rng(4))
+    sol = solve_with_policy(inst, path, max_steps=8)
+    assert sol.paths.shape[1:] == (4, 2)

@@ -36,8 +36,10 @@ HEURISTIC_CHANNELS = 4
 """Cost-to-go channels `EnvConfig.heuristic_channels` appends (one per move: up, down, left,
 right; DHC's heuristic maps)."""
 
-REWARD_TERMS = ("move", "collision", "stay", "team", "crowd")
-"""Names of the reward components, in the order of the paper's reward vector R (Paper III-E)."""
+REWARD_TERMS = ("move", "collision", "stay", "team", "crowd", "blocking")
+"""Names of the reward components (Paper III-E): the paper's reward vector R in its order, then
+``blocking``, the penalty for hindering others that the paper's text names but R leaves out
+(`RewardConfig.blocking`; appended last so the other terms keep their positions)."""
 
 
 @dataclass
@@ -49,6 +51,14 @@ class RewardConfig:
     agent on the step all agents are on their goals; ``crowd``: magnitude of the crowd-aware term
     (``-crowd`` entering, ``+crowd`` leaving a zeta-crowded ``crowd_window`` x ``crowd_window``
     window), with ``zeta = min(zeta_max, zeta_base + A / (H*W*(1-d) - A))``.
+
+    ``blocking``: magnitude (>= 0) of the blocking penalty. Paper III-E says agents "face
+    penalties for hindering others" but gives no value and leaves the term out of R; PRIMAL pays
+    ``BLOCKING_COST = -1``, hence the default 1.0. When ``blocking_enabled`` (default False:
+    every reward is then exactly the paper's R), an agent whose blocking label (Paper III-B,
+    labelled per `EnvConfig.blocking`) is 1 after the step gets ``-blocking``: once per step,
+    however many agents it blocks. It needs labels, so ``EnvConfig.blocking`` must not be
+    ``"off"``.
     """
 
     move: float = -0.3
@@ -60,22 +70,30 @@ class RewardConfig:
     crowd_window: int = 5
     zeta_base: float = 0.7
     zeta_max: float = 1.0
+    blocking: float = 1.0
     move_enabled: bool = True
     collision_enabled: bool = True
     stay_enabled: bool = True
     team_enabled: bool = True
     crowd_enabled: bool = True
+    blocking_enabled: bool = False
 
     def problems(self, prefix: str = "reward.") -> list[str]:
         """Every invalid field as one message each (empty when valid)."""
         out: list[str] = []
         for name in ("move", "collision", "stay_off_goal", "stay_on_goal", "team", "crowd",
-                     "zeta_base", "zeta_max"):
+                     "zeta_base", "zeta_max", "blocking"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 out.append(f"{prefix}{name} must be a number, got {value!r}")
             elif value != value or value in (float("inf"), float("-inf")):
                 out.append(f"{prefix}{name} must be finite, got {value!r}")
+            elif name == "blocking" and value < 0:
+                # PRIMAL writes the cost as -1; here the sign is the term's, not the value's.
+                out.append(
+                    f"{prefix}blocking is the penalty's magnitude (a blocking agent gets "
+                    f"-{prefix}blocking) and must be >= 0, got {value!r}"
+                )
         window = self.crowd_window
         if isinstance(window, bool) or not isinstance(window, int) or window < 1 or window % 2 == 0:
             out.append(
@@ -105,7 +123,10 @@ class EnvConfig:
     ``fov`` is the side of the square observation window; the agent sits at window cell
     ``(fov // 2, fov // 2)`` (rows ``r - fov//2 .. r - fov//2 + fov - 1``), so the default 10
     gives PRIMAL's window ``r-5 .. r+4``. ``max_neighbors`` caps the neighbour graph (Paper III-F).
-    ``blocking_threshold`` is the detour length (steps) that makes an agent blocking.
+    ``blocking`` (one of `BLOCKING_MODES`) chooses which agents get a blocking label;
+    ``blocking_threshold`` is the detour length (steps) that makes an agent blocking. The
+    labels are the blocking head's target and, with ``reward.blocking_enabled``, what the
+    blocking penalty pays on (which then needs a mode other than ``"off"``).
 
     ``heuristic_channels`` (default False: PRIMAL's / the paper's observation) adds DHC's four
     cost-to-go channels: the observation becomes ``uint8[8, fov, fov]``, the four channels above
@@ -151,6 +172,12 @@ class EnvConfig:
             out.append(f"heuristic_channels must be a bool, got {self.heuristic_channels!r}")
         if isinstance(self.reward, RewardConfig):
             out.extend(self.reward.problems())
+            if self.reward.blocking_enabled is True and self.blocking == "off":
+                out.append(
+                    "reward.blocking_enabled is true but blocking is 'off' (no blocking labels, "
+                    "so the penalty would never be paid): set blocking to 'all' or 'on_goal', "
+                    "or reward.blocking_enabled to false"
+                )
         else:
             out.append(f"reward must be a RewardConfig, got {type(self.reward).__name__}")
         return out

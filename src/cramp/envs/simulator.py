@@ -2,7 +2,8 @@
 
 `GridWorld` owns the state (maps, positions, goals, counters) and runs one joint step for all
 envs: collision resolution (`rules.resolve_moves`), rewards (Paper III-E), observations, masks
-and neighbour graph (`observe`), crowd density (`crowd`) and blocking labels (`blocking`).
+and neighbour graph (`observe`), crowd density (`crowd`) and blocking labels (`blocking`; the
+post-step labels are also what the optional blocking penalty pays on).
 
 Every array it returns is freshly allocated (or a copy): TorchRL keeps each step's output, so
 handing out views of buffers that the next step overwrites would corrupt collected data.
@@ -59,6 +60,7 @@ def _account_step(
     density_before: np.ndarray,
     density_after: np.ndarray,
     zeta: np.ndarray,
+    blocking: np.ndarray,
     weights: np.ndarray,
     enabled: np.ndarray,
     terms: np.ndarray,
@@ -72,9 +74,10 @@ def _account_step(
 ) -> None:
     """Counters, flags and the reward vector of one step (Paper III-E), one pass per env.
 
-    ``weights``: move, collision, stay off goal, stay on goal, team, crowd magnitude;
-    ``terms[k]``: reward term k in `REWARD_TERMS` order (zero where the term is disabled).
-    The crowd term is `crowd.crowd_reward` written out per agent.
+    ``weights``: move, collision, stay off goal, stay on goal, team, crowd magnitude, blocking
+    magnitude; ``terms[k]``: reward term k in `REWARD_TERMS` order (zero where the term is
+    disabled). The crowd term is `crowd.crowd_reward` written out per agent; the blocking term
+    is ``-weights[6]`` where ``blocking`` (the post-step labels ``[B, A]``) is 1.
     """
     for b in range(actions.shape[0]):
         all_on_goal = True
@@ -106,9 +109,10 @@ def _account_step(
                     crowd = -weights[5]
                 elif before >= zeta[b] > after:
                     crowd = weights[5]
-            values = (move, collision, stay, team, crowd)
+            hinder = -weights[6] if blocking[b, i] > 0 else 0.0
+            values = (move, collision, stay, team, crowd, hinder)
             acc = 0.0
-            for k in range(5):
+            for k in range(6):
                 if enabled[k]:
                     terms[k, b, i] = values[k]
                     acc += values[k]
@@ -182,7 +186,7 @@ class GridWorld:
         reward = self.config.reward
         self._weights = np.array(
             [reward.move, reward.collision, reward.stay_off_goal, reward.stay_on_goal,
-             reward.team, reward.crowd], dtype=np.float64,
+             reward.team, reward.crowd, reward.blocking], dtype=np.float64,
         )
         self._enabled = np.array(
             [getattr(reward, f"{name}_enabled") for name in REWARD_TERMS], dtype=np.bool_
@@ -334,14 +338,16 @@ class GridWorld:
         self.step_count += 1
         out = self._observe()
         after = self.current_density
+        # The post-step labels come first: the blocking penalty is paid on them.
+        blocking = self._label_blocking(None, None)
         _account_step(
             actions, outcome, self.positions, self.goals, self.density, after, self.zeta,
-            self._weights, self._enabled, terms, total, collisions, moved, on_goal,
+            blocking, self._weights, self._enabled, terms, total, collisions, moved, on_goal,
             self.terminated, self.episode_collisions, self.episode_moves,
         )
         self.density = after
         self.truncated = (self.step_count >= self.config.max_steps) & ~self.terminated
-        self._add_episode_fields(out, on_goal, None)
+        self._add_episode_fields(out, on_goal, None, blocking)
         out["reward_terms"] = {name: terms[k] for k, name in enumerate(REWARD_TERMS)}
         out["reward"] = total
         out["collisions"] = collisions
@@ -375,12 +381,17 @@ class GridWorld:
         return out
 
     def _add_episode_fields(
-        self, out: dict[str, object], on_goal: np.ndarray, mask: np.ndarray | None
+        self,
+        out: dict[str, object],
+        on_goal: np.ndarray,
+        mask: np.ndarray | None,
+        blocking: np.ndarray | None = None,
     ) -> None:
-        """The fields reset and step share: goal flags, blocking labels, counters and flags
-        (fresh copies: TorchRL keeps every output)."""
+        """The fields reset and step share: goal flags, blocking labels (``blocking`` when the
+        caller already has them), counters and flags (fresh copies: TorchRL keeps every
+        output)."""
         out["on_goal"] = on_goal
-        out["blocking"] = self._label_blocking(on_goal, mask)
+        out["blocking"] = self._label_blocking(on_goal, mask) if blocking is None else blocking
         out["step_count"] = self.step_count.copy()
         out["episode_collisions"] = self.episode_collisions.copy()
         out["episode_moves"] = self.episode_moves.copy()
@@ -388,13 +399,23 @@ class GridWorld:
         out["truncated"] = self.truncated.copy()
         out["done"] = self.terminated | self.truncated
 
-    def _label_blocking(self, on_goal: np.ndarray, envs: np.ndarray | None) -> np.ndarray:
-        """Blocking labels of the current state (Paper III-B); ``envs`` (bool ``[B]``) limits
-        the work to those envs, the others keep their last label. Returns a fresh copy."""
+    def _label_blocking(self, on_goal: np.ndarray | None, envs: np.ndarray | None) -> np.ndarray:
+        """Blocking labels of the current state (Paper III-B); ``on_goal`` (bool ``[B, A]``;
+        read off the positions when None) matters only in ``"on_goal"`` mode; ``envs`` (bool
+        ``[B]``) limits the work to those envs, the others keep their last label. Returns a
+        fresh copy."""
         config = self.config
+        shape = (self.num_envs, self.num_agents)
         if config.blocking == "off":
-            return np.zeros((self.num_envs, self.num_agents), dtype=np.float32)
-        egos = on_goal if config.blocking == "on_goal" else np.ones_like(on_goal)
+            return np.zeros(shape, dtype=np.float32)
+        if config.blocking != "on_goal":
+            egos = np.ones(shape, dtype=np.bool_)
+        elif on_goal is None:
+            # (Two compares beat ``.all(axis=-1)`` over a length-2 axis by 6x.)
+            positions, goals = self.positions, self.goals
+            egos = (positions[..., 0] == goals[..., 0]) & (positions[..., 1] == goals[..., 1])
+        else:
+            egos = on_goal
         if envs is not None:
             egos = egos & envs[:, None]
         labels = blocking_labels(

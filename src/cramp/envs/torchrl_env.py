@@ -194,7 +194,8 @@ def make_env(
     ``num_agents`` agents (defaults 20, 0.3, 8; ``num_envs`` defaults to 1). ``config`` sets the
     rules (`EnvConfig`); keyword ``overrides`` replace any of its fields (``max_steps=``,
     ``collision_system=``, ``blocking=``, ``reward=RewardConfig(...)`` or a mapping of reward
-    fields, ...). ``seed`` seeds the per-env instance streams.
+    fields such as ``reward={"blocking_enabled": True}`` for the blocking penalty, ...).
+    ``seed`` seeds the per-env instance streams.
     """
     base = config if config is not None else EnvConfig()
     if not isinstance(base, EnvConfig):

@@ -135,7 +135,8 @@ def episode_env(
 ) -> EnvBase:
     """One env per instance under the given protocol, with ``transform`` (a policy's
     InitTracker and recurrent-state primer) appended. Blocking labels are a training target,
-    not a policy input, so they are off (their cost is skipped; observations are unchanged)."""
+    not a policy input, so they are off (their cost is skipped; observations are unchanged),
+    and with them the blocking penalty of the reward (rewards do not steer a trained policy)."""
     env: EnvBase = make_env(
         instances=list(instances),
         config=env_config,
@@ -143,6 +144,7 @@ def episode_env(
         max_steps=int(max_steps),
         collision_system=collision_system,
         blocking="off",
+        reward={"blocking_enabled": False},
     )
     if transform is not None:
         env = TransformedEnv(env, transform)

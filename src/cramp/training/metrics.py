@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -74,6 +75,8 @@ class MetricsWriter:
         if use_csv:
             path = run_dir / "metrics.csv"
             resume = append and path.exists()
+            if resume:
+                _adopt_columns(path, self.columns)
             self._csv_file = open(path, "a" if resume else "w", newline="")  # noqa: SIM115
             self._csv = csv.DictWriter(self._csv_file, self.columns, extrasaction="ignore")
             if not resume:
@@ -94,6 +97,27 @@ class MetricsWriter:
         if self.tb is not None:
             self.tb.experiment.flush()
             self.tb.experiment.close()
+
+
+def _adopt_columns(path: Path, columns: list[str]) -> None:
+    """Rewrite ``path`` under ``columns`` when its header differs (a run resumed by a newer
+    version that logs more or fewer metrics): old rows keep their values, new columns are empty
+    in them, dropped ones are gone. Atomic (temp file, fsync, rename), so a crash leaves either
+    file whole; appended rows then always match the header."""
+    with open(path, newline="") as handle:
+        reader = csv.DictReader(handle)
+        if reader.fieldnames == columns:
+            return
+        rows = list(reader)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, columns, extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: row.get(k, "") for k in columns})
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
 
 
 def console_line(row: Mapping[str, float], stream: TextIO = sys.stdout) -> None:
