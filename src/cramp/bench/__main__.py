@@ -10,6 +10,7 @@ SUITES = {
     "expert": "cramp.bench.expert",
     "train": "cramp.bench.train",
     "shield": "cramp.bench.shield",
+    "crowd": "cramp.bench.crowd",
 }
 
 
