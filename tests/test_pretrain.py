@@ -570,3 +570,50 @@ def test_relabel_settings_are_validated():
                                    "relabel_planner": "cbs"}})
     text = str(caught.value)
     assert "relabel_every" in text and "relabel_share" in text and "relabel_planner" in text
+
+
+def test_init_from_a_four_channel_policy_into_cost_to_go_inputs(tmp_path):
+    """A warm start may add the cost-to-go channels: the new inputs get zero weights, so the
+    network acts exactly as the stored one until it learns to use them; anything else that
+    differs is still refused."""
+    from cramp.envs import make_env
+    from cramp.instances import random_instance
+    from cramp.models.encoder import ObservationEncoder
+    from cramp.training.config import to_plain_dict
+    from cramp.training.loop import Trainer
+
+    source = _trainer(tmp_path, "source")
+    source._setup()
+    with torch.no_grad():
+        for param in source.modules.network.parameters():
+            param.add_(torch.randn_like(param) * 0.1)
+    source.save_checkpoint("test")
+    cfg = build_config({"model": {**to_plain_dict(TINY), "observation_channels": 8},
+                        "env": {"heuristic_channels": True},
+                        "pretrain": {"init_from": str(tmp_path / "source")}})
+    grown = Trainer(cfg, tmp_path / "grown")
+    grown._setup()
+    env = make_env(instances=[random_instance(10, 0.2, 4, np.random.default_rng(s))
+                              for s in range(3)], heuristic_channels=True)
+    observation = env.reset().get(("agents", "observation")).to(torch.float32)
+    assert observation.shape[-3] == 8 and observation[..., 4:, :, :].any()
+
+    def cnn(modules):
+        return next(m for m in modules.network.modules() if isinstance(m, ObservationEncoder)).cnn
+
+    with torch.no_grad():
+        # The stored network on the four paper layers equals the grown one on all eight.
+        before = cnn(source.modules)(observation[..., :4, :, :].flatten(0, 1))
+        after = cnn(grown.modules)(observation.flatten(0, 1))
+    assert torch.equal(before, after)
+    full = dict(grown.modules.network.state_dict())
+    stored = source.modules.network.state_dict()
+    widened = [k for k in full if full[k].shape != stored[k].shape]
+    assert len(widened) == 1 and not full[widened[0]][:, 4:].any()
+    assert all(torch.equal(full[k], stored[k]) for k in full if k not in widened)
+    with pytest.raises(ConfigError, match="lstm_hidden"):
+        other = build_config({"model": {**to_plain_dict(TINY), "observation_channels": 8,
+                                        "lstm_hidden": 16},
+                              "env": {"heuristic_channels": True},
+                              "pretrain": {"init_from": str(tmp_path / "source")}})
+        Trainer(other, tmp_path / "other")._setup()

@@ -34,6 +34,7 @@ from torchrl.modules import set_recurrent_mode
 from cramp.models import build_policy
 from cramp.policy.loading import resolve_checkpoint
 from cramp.policy.rollout import greedy_episodes
+from cramp.policy.stored import stored_policy_config
 from cramp.training import checkpoint as ckpt
 from cramp.training.collectors import (
     CollectorWorkerError,
@@ -183,20 +184,30 @@ class Trainer:
         """``pretrain.init_from``: the model weights of another run (a checkpoint file or run
         dir; an exported half-precision file too, ``load_state_dict`` casts) before the first
         update. Weights only: the optimizer, counters and RNG streams start fresh. A checkpoint
-        of a differently shaped model is refused, naming the differing ``model`` fields."""
+        of a differently shaped model is refused, naming the differing ``model`` fields; the one
+        difference allowed is more observation channels here (the cost-to-go channels of
+        ``env.heuristic_channels``): the first convolution's weights for the new channels start
+        at zero, so the warm-started network computes exactly what the stored one did and
+        learns to use the new inputs from there."""
         path = resolve_checkpoint(source)
         payload = ckpt.load(path)
-        stored = (yaml.safe_load(payload["config_yaml"]) or {}).get("model") or {}
-        # Through YAML, as the stored one went, so tuples and lists compare equal.
-        now = yaml.safe_load(yaml.safe_dump(to_plain_dict(self.cfg.model)))
-        differing = sorted(k for k in set(stored) | set(now) if stored.get(k) != now.get(k))
-        if differing:
+        stored_cfg = stored_policy_config(payload["config_yaml"], str(path)).model
+        stored = dataclasses.asdict(stored_cfg)
+        now = dataclasses.asdict(self.cfg.model)
+        differing = sorted(k for k in now if stored.get(k) != now.get(k))
+        grows = differing == ["observation_channels"] and (
+            stored["observation_channels"] < now["observation_channels"]
+        )
+        if differing and not grows:
             raise ConfigError([
                 f"pretrain.init_from: {path} holds a model with model.{k}={stored.get(k)!r}, "
                 f"this run has model.{k}={now.get(k)!r}"
                 for k in differing
             ])
-        self.modules.network.load_state_dict(payload["model"])
+        weights = payload["model"]
+        if grows:
+            weights = _widened_inputs(weights, self.modules.network.state_dict())
+        self.modules.network.load_state_dict(weights)
         counters = payload.get("counters") or payload.get("provenance") or {}
         frames = counters.get("frames")
         print(f"pretrain.init_from: loaded model weights from {path}"
@@ -444,6 +455,24 @@ class Trainer:
         if cfg.max_minutes and (time.monotonic() - start) >= cfg.max_minutes * 60:
             return "max_minutes"
         return None
+
+
+def _widened_inputs(stored: dict[str, Any], target: dict[str, Any]) -> dict[str, Any]:
+    """``stored`` weights fitted to ``target``'s shapes where only the input channels of a
+    convolution grew (dim 1): the new input channels get zero weights."""
+    out = dict(stored)
+    for name, want in target.items():
+        have = stored.get(name)
+        if have is None or tuple(have.shape) == tuple(want.shape):
+            continue
+        if have.dim() != 4 or have.shape[0] != want.shape[0] or have.shape[2:] != want.shape[2:] \
+                or have.shape[1] > want.shape[1]:
+            raise ConfigError([f"pretrain.init_from: weight {name!r} has shape "
+                               f"{tuple(have.shape)}, this run needs {tuple(want.shape)}"])
+        widened = torch.zeros(want.shape, dtype=have.dtype)
+        widened[:, : have.shape[1]] = have
+        out[name] = widened
+    return out
 
 
 def _csv_columns() -> list[str]:
