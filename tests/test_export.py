@@ -101,8 +101,10 @@ def test_exported_policy_acts_like_the_source(run_dir: Path, exported: Path) -> 
     theirs, ours = _logits(source, instances), _logits(exported, instances)
     torch.testing.assert_close(ours, theirs, atol=1e-2, rtol=1e-2)
     for instance in instances[:3]:
-        a = solve_with_policy(instance, source, max_steps=24)
-        b = solve_with_policy(instance, exported, max_steps=24)
+        # Greedy: the half-precision rounding must not change the argmax (sampling would also
+        # turn a near-tie of two draws into a different path by chance).
+        a = solve_with_policy(instance, source, max_steps=24, decode="greedy")
+        b = solve_with_policy(instance, exported, max_steps=24, decode="greedy")
         np.testing.assert_array_equal(b.paths, a.paths)
         assert b.info["checkpoint"] == str(exported.resolve())
 

@@ -31,7 +31,7 @@ def test_greedy_valid_is_the_masked_argmax_of_the_greedy_module() -> None:
     logits, mask, observation = _inputs(0)
     # Ties included: the greedy module's argmax takes the lowest index, and so must we.
     logits[:8] = torch.round(logits[:8])
-    action, order = ActionDecoder(Execution(), fov=10)(logits, mask, observation)
+    action, order = ActionDecoder(Execution(decode="greedy"), fov=10)(logits, mask, observation)
     expected = logits.masked_fill(~mask, float("-inf")).argmax(-1)
     assert torch.equal(action, expected)
     assert torch.equal(order[..., 0], action)
@@ -39,8 +39,8 @@ def test_greedy_valid_is_the_masked_argmax_of_the_greedy_module() -> None:
 
 def test_order_is_a_permutation_with_allowed_actions_first() -> None:
     logits, mask, observation = _inputs(1)
-    for execution in (Execution(), Execution(decode="sample", temperature=0.5),
-                      Execution(mask="walls"), Execution(mask="none")):
+    for execution in (Execution(decode="greedy"), Execution(decode="sample", temperature=0.5),
+                      Execution(mask="walls"), Execution(mask="none"), Execution()):
         decoder = ActionDecoder(execution, fov=10)
         _, order = decoder(logits, mask, observation)
         assert torch.equal(order.sort(-1).values, torch.arange(5).expand_as(order))
@@ -129,7 +129,7 @@ def test_acting_policy_greedy_matches_the_network_greedy_module() -> None:
     env = episode_env(instances, None, "priority", 16, transform=policy_transforms(TINY, 4))
     td = env.reset()
     with torch.no_grad():
-        ours = acting_policy(modules, Execution(), fov=10)(td.clone())
+        ours = acting_policy(modules, Execution(decode="greedy"), fov=10)(td.clone())
         theirs = modules.greedy_policy(td.clone())
     assert torch.equal(ours.get(("agents", "action")), theirs.get(("agents", "action")))
     for key in (("next", "agents", "recurrent_state_h"), ("next", "agents", "recurrent_state_c")):

@@ -109,8 +109,8 @@ def test_the_shield_over_bfs_logits_is_the_pibt_planner(system: str) -> None:
         paths, info = pibt_planner.plan(inst, time_limit=60.0, collision_system=system,
                                         max_steps=128, seed=seed)
         env = episode_env([inst], None, system, 128)
-        result = run_episodes(env, _decoded(_BFSLogits(inst, seed), Execution(mask="none")),
-                              128, shield_seed=seed)
+        ranking = _decoded(_BFSLogits(inst, seed), Execution(decode="greedy", mask="none"))
+        result = run_episodes(env, ranking, 128, shield_seed=seed)
         steps = int(result.steps[0])
         np.testing.assert_array_equal(result.paths[: steps + 1, 0], paths)
         assert bool(result.success[0]) == info["success"]

@@ -136,7 +136,7 @@ def test_two_policies_and_lacam_combined_with_labels_ranks_and_sources(runs):
                            "lacam\n")
     sources = _section(text, "Sources").split("## Paper")[0]
     assert (f"- `CRAMP (ours)` (learned policy, pure, ranked): planner `policy` of "
-            f"`{runs['full']}`, checkpoint `/ckpt/full.pt`, execution `greedy/valid`; 32 "
+            f"`{runs['full']}`, checkpoint `/ckpt/full.pt`, execution `sample(T=1)/valid`; 32 "
             "episodes in 16 sets (quick look: the first 2 instances of every set).") in sources
     assert "`/ckpt/no_gnn.pt`" in sources
     assert f"- `lacam` (centralised reference, not ranked): planner `lacam` of `{runs['lacam']}`" \

@@ -13,7 +13,7 @@ collision_system: null   # null: the suite's protocol (priority; soft for pogema
 device: cpu
 render: 0                # GIF + SVG of the first K instances of every set
 seed: 0                  # the random baseline's seed; policy's sampling, pibt's tie-breaks
-decode: greedy           # planner=policy: greedy (argmax) | sample (softmax(logits/temperature))
+decode: sample           # planner=policy: sample (softmax(logits/temperature)) | greedy (argmax)
 temperature: 1.0         # decode=sample only; > 0
 mask: valid              # planner=policy: valid (PRIMAL's mask) | walls (obstacles only) | none
 shield: none             # planner=policy: none (the pure policy) | pibt (CS-PIBT shield)

@@ -43,7 +43,7 @@ def build_config(raw: dict[str, Any]) -> Any:
         render=raw.get("render", 0),
         seed=raw.get("seed", 0),
         progress=bool(raw.get("progress", True)),
-        decode=raw.get("decode", "greedy"),
+        decode=raw.get("decode", "sample"),
         temperature=raw.get("temperature", 1.0),
         mask=raw.get("mask", "valid"),
         shield=raw.get("shield", "none"),

@@ -41,7 +41,7 @@ _DEFAULTS: dict[str, Any] = {
     "format": "both",
     "seed": 0,
     "device": "cpu",
-    "decode": "greedy",
+    "decode": "sample",
     "temperature": 1.0,
     "mask": "valid",
     "shield": "none",

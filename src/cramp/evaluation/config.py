@@ -56,7 +56,7 @@ class EvaluationConfig:
     seed: int = 0
     progress: bool = True
     # How planner=policy acts (cramp.policy.Execution; docs/evaluation.md).
-    decode: str = "greedy"
+    decode: str = "sample"
     temperature: float = 1.0
     mask: str = "valid"
     shield: str = "none"
@@ -95,7 +95,7 @@ class EvaluationConfig:
             out.append(f"temperature must be a finite number > 0, got {t!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
             out.append(f"seed must be an integer, got {self.seed!r}")
-        changed = [name for name, default in (("decode", "greedy"), ("mask", "valid"),
+        changed = [name for name, default in (("decode", "sample"), ("mask", "valid"),
                                               ("shield", "none"))
                    if getattr(self, name) != default]
         if changed and "policy" not in self.planners:

@@ -57,10 +57,12 @@ _MOVE_OFFSETS = ((-1, 0), (1, 0), (0, -1), (0, 1))
 @dataclass(frozen=True)
 class Execution:
     """How a policy acts: ``decode``, ``temperature`` (sample only), ``mask``, ``shield`` and the
-    ``seed`` of the sampling and of the shield's tie-breaks. The defaults are the pure policy as
-    the paper evaluates it (docs/evaluation.md, "Executing a learned policy")."""
+    ``seed`` of the sampling. The defaults are the pure policy (no shield, PRIMAL's mask) with
+    sampled decoding, the best unshielded execution measured on held-out random instances
+    (docs/results.md, "Choosing the defaults"); ``decode="greedy"`` is the paper's own
+    evaluation."""
 
-    decode: str = "greedy"
+    decode: str = "sample"
     temperature: float = 1.0
     mask: str = "valid"
     shield: str = "none"

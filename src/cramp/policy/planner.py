@@ -72,7 +72,7 @@ def solve_with_policy(
     max_steps: int = 256,
     time_limit: float | None = None,
     *,
-    decode: str = "greedy",
+    decode: str = "sample",
     temperature: float = 1.0,
     mask: str = "valid",
     shield: str = "none",
