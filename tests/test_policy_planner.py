@@ -20,12 +20,8 @@ TINY = ModelConfig(conv_channels=(4, 8), feature_dim=16, lstm_hidden=16, gnn_dim
 
 
 @pytest.fixture()
-def checkpoint(tmp_path: Path) -> Path:
-    cfg = TrainConfig(model=TINY)
-    modules = build_policy(TINY, 4)
-    payload = {"config_yaml": yaml.safe_dump(to_plain_dict(cfg)),
-               "model": modules.network.state_dict()}
-    return ckpt.save(tmp_path / "checkpoints", payload, frames=0, keep_last=1)
+def checkpoint(tiny_policy_checkpoint: Path) -> Path:
+    return tiny_policy_checkpoint
 
 
 @pytest.mark.parametrize("system", ["priority", "soft"])

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 
 import cramp
@@ -18,11 +17,9 @@ from cramp.distances import bfs_distance_maps
 from cramp.envs.rules import ACTION_DELTAS
 from cramp.experts import pibt_planner
 from cramp.instances import random_instance
-from cramp.models import ModelConfig, build_policy
+from cramp.models import ModelConfig
 from cramp.models import keys as K
 from cramp.policy import ACTION_ORDER, ActionDecoder, Execution, episode_env, run_episodes
-from cramp.training import checkpoint as ckpt
-from cramp.training.config import TrainConfig, to_plain_dict
 
 TINY = ModelConfig(conv_channels=(4, 8), feature_dim=16, lstm_hidden=16, gnn_dims=(8,),
                    head_hidden=(16,))
@@ -118,12 +115,8 @@ def test_the_shield_over_bfs_logits_is_the_pibt_planner(system: str) -> None:
 
 
 @pytest.fixture()
-def checkpoint(tmp_path: Path) -> Path:
-    cfg = TrainConfig(model=TINY)
-    modules = build_policy(TINY, 4)
-    payload = {"config_yaml": yaml.safe_dump(to_plain_dict(cfg)),
-               "model": modules.network.state_dict()}
-    return ckpt.save(tmp_path / "checkpoints", payload, frames=0, keep_last=1)
+def checkpoint(tiny_policy_checkpoint: Path) -> Path:
+    return tiny_policy_checkpoint
 
 
 def test_solve_with_shield_and_sampling_is_seeded_and_collision_free(checkpoint: Path) -> None:
