@@ -136,7 +136,7 @@ def run_policy(
     training also runs, so both count the same way: a TensorDict-module policy is run only on
     the envs still in their first episode, a plain callable on the whole batch every step
     (``int64[B, A]``; finished envs' actions are ignored). With ``shield_seed`` the actions go
-    through the CS-PIBT shield (seeded with it) first. ``progress`` is called with 1 after
+    through the CS-PIBT shield first. ``progress`` is called with 1 after
     every joint step (and with the remainder up to ``max_steps`` when all ended early).
     """
     instances = list(instances)

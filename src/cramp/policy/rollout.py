@@ -190,7 +190,7 @@ def run_episodes(
     on_step: Callable[[], None] | None = None,
 ) -> EpisodeResults:
     """Run ``policy`` until every env finished its first episode or ``max_steps`` steps
-    passed; with ``shield_seed`` the CS-PIBT shield (`shield_for`, seeded with it) makes each
+    passed; with ``shield_seed`` the CS-PIBT shield (`shield_for`) makes each
     joint action collision-free first;
     ``on_step`` is called after every joint step. Exploration is ``DETERMINISTIC``: a policy
     samples only if its decoding does (:class:`cramp.policy.decoding.ActionDecoder`)."""
