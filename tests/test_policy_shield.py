@@ -87,7 +87,7 @@ def test_shielded_episodes_never_collide(system: str) -> None:
     for seed, group in enumerate(by_count.values()):
         policy = _decoded(_RandomLogits(seed), Execution(mask="none"))
         env = episode_env(group, None, system, 40)
-        shielded = run_episodes(env, policy, 40, shield_seed=seed)
+        shielded = run_episodes(env, policy, 40, shield=True)
         assert shielded.collisions.sum() == 0, shielded.collisions
         unshielded = run_episodes(episode_env(group, None, system, 40),
                                   _decoded(_RandomLogits(seed), Execution(mask="none")), 40)
@@ -107,7 +107,7 @@ def test_the_shield_over_bfs_logits_is_the_pibt_planner(system: str) -> None:
                                         max_steps=128, seed=seed)
         env = episode_env([inst], None, system, 128)
         ranking = _decoded(_BFSLogits(inst, seed), Execution(decode="greedy", mask="none"))
-        result = run_episodes(env, ranking, 128, shield_seed=seed)
+        result = run_episodes(env, ranking, 128, shield=True)
         steps = int(result.steps[0])
         np.testing.assert_array_equal(result.paths[: steps + 1, 0], paths)
         assert bool(result.success[0]) == info["success"]

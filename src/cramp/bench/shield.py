@@ -34,7 +34,7 @@ def measure(checkpoint: str | None, size: int, density: float, agents: int, step
                       transform=policy_transforms(stored.model, agents))
     policy = acting_policy(modules, Execution(shield="pibt"), stored.env.fov)
     td = env.reset()
-    shield = shield_for(env, seed)
+    shield = shield_for(env)
     policy_s, shield_s = [], []
     with torch.no_grad():
         for step in range(steps):

@@ -71,9 +71,11 @@ OUTCOME_COLLISION_BOUNDS = 4
 # cell in the message (numba exceptions cannot format them cheaply).
 _ERR_NONE = 0
 _ERR_ACTION = 1
-_ERR_OFF_MAP = 2
-_ERR_ON_OBSTACLE = 3
-_ERR_SHARED_CELL = 4
+ERR_OFF_MAP = 2
+ERR_ON_OBSTACLE = 3
+ERR_SHARED_CELL = 4
+"""Error codes of an invalid joint position, shared by every kernel that checks positions
+(this module, the PIBT shield): ``raise_position_error`` turns one into its message."""
 
 _DELTA_ROW = ACTION_DELTAS[:, 0].copy()
 _DELTA_COL = ACTION_DELTAS[:, 1].copy()
@@ -135,14 +137,14 @@ def _resolve_kernel(
                 error[0], error[1], error[2] = _ERR_ACTION, b, i
                 return
             if row < 0 or row >= height or col < 0 or col >= width:
-                error[0], error[1], error[2] = _ERR_OFF_MAP, b, i
+                error[0], error[1], error[2] = ERR_OFF_MAP, b, i
                 return
             if obstacles_b[row, col]:
-                error[0], error[1], error[2] = _ERR_ON_OBSTACLE, b, i
+                error[0], error[1], error[2] = ERR_ON_OBSTACLE, b, i
                 return
             cell = row * grid_width + col
             if occupant[cell] >= 0:
-                error[0], error[1], error[2], error[3] = _ERR_SHARED_CELL, b, i, occupant[cell]
+                error[0], error[1], error[2], error[3] = ERR_SHARED_CELL, b, i, occupant[cell]
                 return
             occupant[cell] = i
             source[i] = cell
@@ -223,17 +225,23 @@ def _resolve_kernel(
 
 def _raise_kernel_error(error: np.ndarray, positions: np.ndarray, actions: np.ndarray) -> None:
     kind, b, i, other = (int(v) for v in error)
-    cell = tuple(int(v) for v in positions[b, i])
     if kind == _ERR_ACTION:
         raise ValueError(
             f"actions[{b}, {i}] = {int(actions[b, i])}: env {b}, agent {i} has an action outside "
             "0..4 (0 stay, 1 up, 2 down, 3 left, 4 right)"
         )
-    if kind == _ERR_OFF_MAP:
+    raise_position_error(kind, b, i, other, positions)
+
+
+def raise_position_error(kind: int, b: int, i: int, other: int, positions: np.ndarray) -> None:
+    """Raise the ``ValueError`` of position error ``kind`` (``ERR_*``) found at env ``b``,
+    agent ``i`` (``other``: the agent sharing its cell); return for any other code."""
+    cell = tuple(int(v) for v in positions[b, i])
+    if kind == ERR_OFF_MAP:
         raise ValueError(f"positions[{b}, {i}]: env {b}, agent {i} is off the map at cell {cell}")
-    if kind == _ERR_ON_OBSTACLE:
+    if kind == ERR_ON_OBSTACLE:
         raise ValueError(f"positions[{b}, {i}]: env {b}, agent {i} is on an obstacle at {cell}")
-    if kind == _ERR_SHARED_CELL:
+    if kind == ERR_SHARED_CELL:
         raise ValueError(f"positions[{b}]: env {b}, agents {other} and {i} share cell {cell}")
 
 

@@ -125,7 +125,7 @@ def run_policy(
     env_config: EnvConfig | None = None,
     device: str | torch.device = "cpu",
     progress: Callable[[int], None] | None = None,
-    shield_seed: int | None = None,
+    shield: bool = False,
 ) -> list[dict[str, Any]]:
     """Play ``policy`` on every instance at once (one env per instance) for at most
     ``max_steps`` steps under ``collision_system``; return one dict per instance.
@@ -135,7 +135,7 @@ def run_policy(
     episodes are `cramp.policy.rollout.run_episodes`, the loop the held-out evaluation of
     training also runs, so both count the same way: a TensorDict-module policy is run only on
     the envs still in their first episode, a plain callable on the whole batch every step
-    (``int64[B, A]``; finished envs' actions are ignored). With ``shield_seed`` the actions go
+    (``int64[B, A]``; finished envs' actions are ignored). With ``shield`` the actions go
     through the CS-PIBT shield first. ``progress`` is called with 1 after
     every joint step (and with the remainder up to ``max_steps`` when all ended early).
     """
@@ -155,8 +155,7 @@ def run_policy(
         if progress is not None:
             progress(1)
 
-    episodes = run_episodes(env, policy, int(max_steps), shield_seed=shield_seed,
-                            on_step=on_step)
+    episodes = run_episodes(env, policy, int(max_steps), shield=shield, on_step=on_step)
     if progress is not None and steps_run < max_steps:
         progress(int(max_steps) - steps_run)
     per_instance_s = (time.perf_counter() - began) / len(instances)
@@ -191,7 +190,7 @@ def run_policy_on_set(
         env_config=provider.env_config,
         device=device,
         progress=progress,
-        shield_seed=execution.seed if execution is not None and execution.shielded else None,
+        shield=execution is not None and execution.shielded,
     )
     return [
         make_record(instance_set, index, provider.name, result)

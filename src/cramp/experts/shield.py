@@ -48,9 +48,13 @@ import numpy as np
 from cramp.distances import UNREACHABLE, bfs_distance_maps
 from cramp.envs.rules import (
     ACTION_DELTAS,
+    ERR_OFF_MAP,
+    ERR_ON_OBSTACLE,
+    ERR_SHARED_CELL,
     OUTCOME_COLLISION_AGENT,
     PRIORITY,
     collision_system_code,
+    raise_position_error,
     resolve_moves,
 )
 from cramp.experts.pibt import EMPTY, pibt_step, seed_rng
@@ -58,12 +62,10 @@ from cramp.experts.pibt import EMPTY, pibt_step, seed_rng
 __all__ = ["PIBTShield", "bfs_preferences", "preferences_from_scores"]
 
 # Error kinds the kernel reports instead of raising (so Python can name env, agent and cell).
+# Position errors use the rules' codes (and messages); these two are the shield's own.
 _ERR_NONE = 0
-_ERR_OFF_MAP = 1
-_ERR_ON_OBSTACLE = 2
-_ERR_SHARED_CELL = 3
-_ERR_PREFERENCE = 4
-_ERR_NO_CELL = 5
+_ERR_PREFERENCE = 10
+_ERR_NO_CELL = 11
 
 
 @numba.njit(cache=True)
@@ -80,16 +82,16 @@ def _check_env(b, positions, preferences, obstacles, heights, widths, occupied_n
         row = positions[b, i, 0]
         col = positions[b, i, 1]
         if row < 0 or row >= height or col < 0 or col >= width:
-            error[0], error[1], error[2] = _ERR_OFF_MAP, b, i
+            error[0], error[1], error[2] = ERR_OFF_MAP, b, i
             ok = False
             break
         if obstacles[b, row, col]:
-            error[0], error[1], error[2] = _ERR_ON_OBSTACLE, b, i
+            error[0], error[1], error[2] = ERR_ON_OBSTACLE, b, i
             ok = False
             break
         cell = row * grid_width + col
         if occupied_now[cell] != EMPTY:
-            error[0], error[1], error[2], error[3] = _ERR_SHARED_CELL, b, i, occupied_now[cell]
+            error[0], error[1], error[2], error[3] = ERR_SHARED_CELL, b, i, occupied_now[cell]
             ok = False
             break
         occupied_now[cell] = i
@@ -587,13 +589,7 @@ class PIBTShield:
 
     def _raise(self, positions: np.ndarray, preferences: np.ndarray) -> None:
         kind, b, i, other = (int(v) for v in self._error)
-        cell = tuple(positions[b, i].tolist())
-        if kind == _ERR_OFF_MAP:
-            raise ValueError(f"positions[{b}, {i}]: env {b}, agent {i} is off the map at {cell}")
-        if kind == _ERR_ON_OBSTACLE:
-            raise ValueError(f"positions[{b}, {i}]: env {b}, agent {i} is on an obstacle at {cell}")
-        if kind == _ERR_SHARED_CELL:
-            raise ValueError(f"positions[{b}]: env {b}, agents {other} and {i} share cell {cell}")
+        raise_position_error(kind, b, i, other, positions)
         if kind == _ERR_PREFERENCE:
             raise ValueError(
                 f"preferences[{b}, {i}] = {preferences[b, i].tolist()}: env {b}, agent {i}'s "

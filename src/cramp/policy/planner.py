@@ -99,11 +99,10 @@ def solve_with_policy(
         [instance], stored.env, collision_system, max_steps,
         transform=policy_transforms(stored.model, num_agents),
     )
-    shield_seed = execution.seed if execution.shielded else None
     with torch.random.fork_rng(devices=[]):
         result = run_episodes(
             env, acting_policy(modules, execution, stored.env.fov), max_steps,
-            shield_seed=shield_seed,
+            shield=execution.shielded,
         )
     env.close()
     steps = int(result.steps[0])

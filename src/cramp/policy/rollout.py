@@ -151,15 +151,15 @@ def episode_env(
     return env
 
 
-def shield_for(env: EnvBase, seed: int = 0) -> PIBTShield:
+def shield_for(env: EnvBase) -> PIBTShield:
     """A CS-PIBT shield over the maps of ``env`` (a `cramp.envs.CrampEnv`, possibly wrapped in
     transforms), under the env's own collision system. The env must have been reset (its maps
-    are loaded then)."""
+    are loaded then). The shield is deterministic: it draws no random numbers."""
     base = env.base_env if isinstance(env, TransformedEnv) else env
     world = base.world
     return PIBTShield(
         world.obstacles, world.heights, world.widths,
-        collision_system=world.config.collision_system, seed=int(seed),
+        collision_system=world.config.collision_system,
     )
 
 
@@ -186,17 +186,17 @@ def run_episodes(
     policy: Policy,
     max_steps: int,
     *,
-    shield_seed: int | None = None,
+    shield: bool = False,
     on_step: Callable[[], None] | None = None,
 ) -> EpisodeResults:
     """Run ``policy`` until every env finished its first episode or ``max_steps`` steps
-    passed; with ``shield_seed`` the CS-PIBT shield (`shield_for`) makes each
-    joint action collision-free first;
+    passed; with ``shield`` the CS-PIBT shield (`shield_for`) makes each joint action
+    collision-free first;
     ``on_step`` is called after every joint step. Exploration is ``DETERMINISTIC``: a policy
     samples only if its decoding does (:class:`cramp.policy.decoding.ActionDecoder`)."""
     num_envs = env.batch_size[0]
     td = env.reset()
-    shield = shield_for(env, shield_seed) if shield_seed is not None else None
+    guard = shield_for(env) if shield else None
     start = td.get(POSITION).cpu().numpy()
     num_agents = start.shape[1]
     finished = np.zeros(num_envs, dtype=bool)
@@ -209,8 +209,8 @@ def run_episodes(
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(max_steps):
             td = act_on_live(policy, td, ~finished)
-            if shield is not None:
-                _shielded(shield, td, ~finished, first=step == 0)
+            if guard is not None:
+                _shielded(guard, td, ~finished, first=step == 0)
             td, root = env.step_and_maybe_reset(td)
             nxt = td.get("next")
             done = nxt.get("done").reshape(num_envs).cpu().numpy()
