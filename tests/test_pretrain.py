@@ -617,3 +617,25 @@ def test_init_from_a_four_channel_policy_into_cost_to_go_inputs(tmp_path):
                               "env": {"heuristic_channels": True},
                               "pretrain": {"init_from": str(tmp_path / "source")}})
         Trainer(other, tmp_path / "other")._setup()
+
+
+def test_a_round_cut_by_the_budget_still_trains_on_its_labels(tmp_path, monkeypatch):
+    """The phase's deadline passes while a DAgger round collects corrections: the round's epoch
+    still runs (its labels are the costliest data), and no further round starts."""
+    cfg = _tiny_train_config(episodes=8, dagger_rounds=5, round_batches=3, max_minutes=1.0)
+    modules = build_policy(cfg.model, cfg.env.num_agents)
+    clock = {"now": 1000.0}
+    monkeypatch.setattr(P.time, "monotonic", lambda: clock["now"])
+    collect = P.collect_corrections
+
+    def slow_collect(*args, **kwargs):
+        batch = collect(*args, **kwargs)
+        clock["now"] += 120.0  # the round used the whole budget and more
+        return batch
+
+    monkeypatch.setattr(P, "collect_corrections", slow_collect)
+    rows: list[dict] = []
+    report = P.run_pretraining(cfg, modules, tmp_path, None, rows.append, lambda: False, seed=5)
+    assert report.rounds == 1
+    updates = [row["pretrain/updates"] for row in rows]
+    assert len(updates) == 2 and updates[1] > updates[0]  # the cut round trained
