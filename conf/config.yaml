@@ -101,3 +101,8 @@ pretrain:
   relabel_share: 0.25
   relabel_planner: lacam
   relabel_time_limit: 2.0
+  # How the policy acts in the DAgger rounds: greedy or sample (at dagger_temperature),
+  # through the CS-PIBT shield or not (train for the execution that will be shipped).
+  dagger_decode: greedy
+  dagger_temperature: 1.0
+  dagger_shield: false

@@ -28,6 +28,10 @@ class LossConfig:
         blocking_coeff: weight of the blocking BCE against ``("agents","blocking")`` (eq. 5).
         imitation_coeff: weight of the cross-entropy to the expert's action on demonstration
             rows (paper III-C).
+        imitation_ranking: share ``s`` in [0, 1) of the imitation target given to the
+            static BFS cost-to-go ranking of all five actions
+            (:func:`cramp.objectives.imitation.cost_to_go_ranking`; needs
+            ``env.heuristic_channels``); 0 is the plain one-hot cross-entropy.
         value_estimator: ``"nstep"`` (eq. 4: returns bootstrapped at the end of the collected
             segment, TorchRL's TD(1)), ``"gae"`` or ``"td_lambda"``.
         gamma: discount; lmbda: the lambda of ``gae`` / ``td_lambda``.
@@ -40,6 +44,7 @@ class LossConfig:
     valid_coeff: float = 1.0
     blocking_coeff: float = 1.0
     imitation_coeff: float = 1.0
+    imitation_ranking: float = 0.0
     value_estimator: str = "nstep"
     gamma: float = 0.95
     lmbda: float = 0.95
@@ -59,6 +64,9 @@ class LossConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
                 errors.append(f"loss.{name} must be a number >= 0, got {value!r}")
+        share = self.imitation_ranking
+        if isinstance(share, bool) or not isinstance(share, (int, float)) or not 0 <= share < 1:
+            errors.append(f"loss.imitation_ranking must be in [0, 1), got {share!r}")
         if self.value_estimator not in VALUE_ESTIMATORS:
             errors.append(
                 f"loss.value_estimator must be one of {list(VALUE_ESTIMATORS)}, "

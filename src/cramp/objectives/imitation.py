@@ -19,15 +19,54 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import LossModule
 
+from cramp.envs.observe import CHANNEL_HEURISTIC, CHANNEL_OBSTACLES
 from cramp.models import CrampModules, keys
 from cramp.objectives.config import LossConfig
 from cramp.objectives.loss import EXPERT_ACTION
 
-__all__ = ["IMITATION_TERMS", "RETURN", "STEP_VALID", "ImitationLoss"]
+__all__ = ["IMITATION_TERMS", "RANKING_TEMPERATURE", "RETURN", "STEP_VALID", "ImitationLoss",
+           "cost_to_go_ranking"]
 
 STEP_VALID = "step_valid"  # root bool [E, T, 1]: a real (not padding) step of the episode
 RETURN = keys.agent_key("return")  # float32 [E, T, A, 1]: discounted return from step t on
 IMITATION_TERMS = ("loss_imitation", "loss_valid", "loss_blocking", "loss_critic")
+
+
+# Moves as (row, col) offsets from the agent's window cell, in action order 1..4.
+_MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))
+RANKING_TEMPERATURE = 0.5
+"""Softness of :func:`cost_to_go_ranking`: with costs -1 / 0 / +1 one rank apart weighs
+e^2 ~ 7.4 times the next."""
+
+
+def cost_to_go_ranking(observation: torch.Tensor) -> torch.Tensor:
+    """The static BFS cost-to-go of each of the five actions as a distribution, ``[*, 5]``.
+
+    Read from the agent's own observation with the heuristic channels (``uint8[*, 8, fov,
+    fov]``, :mod:`cramp.envs.observe`): at the agent's window cell, channel ``4 + k`` says
+    whether move ``k`` shortens the BFS distance to its goal. On a 4-connected grid any free
+    neighbour is one step closer or one step further, so the change of distance is -1 for
+    those moves, 0 for staying and +1 for the other free moves; a move into an obstacle (or off
+    the map) gets probability 0. The target is ``softmax(-change / RANKING_TEMPERATURE)`` over
+    the rest: the whole ranking a PIBT-style shield (CS-PIBT, Veerapaneni et al., 2024) or a
+    sampled decoding consumes, good moves first, staying next, detours last.
+    """
+    channels = observation.shape[-3]
+    if channels < CHANNEL_HEURISTIC + 4:
+        raise ValueError(
+            "loss.imitation_ranking needs the cost-to-go observation channels "
+            f"(env.heuristic_channels=true, 8 channels); the observation has {channels}"
+        )
+    c = observation.shape[-1] // 2
+    toward = torch.stack(
+        [observation[..., CHANNEL_HEURISTIC + k, c, c] != 0 for k in range(4)], dim=-1)
+    wall = torch.stack(
+        [observation[..., CHANNEL_OBSTACLES, c + dr, c + dc] != 0 for dr, dc in _MOVES], dim=-1)
+    change = torch.where(toward, -1.0, 1.0)
+    change = torch.cat([torch.zeros_like(change[..., :1]), change], dim=-1)
+    blocked = torch.cat([torch.zeros_like(wall[..., :1]), wall], dim=-1)
+    score = (-change / RANKING_TEMPERATURE).masked_fill(blocked, float("-inf"))
+    return torch.softmax(score, dim=-1)
 
 
 def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -42,6 +81,12 @@ class ImitationLoss(LossModule):
     ``[E, T, A]``, ``("agents","blocking")``, root ``step_valid`` and, when
     ``loss_cfg.critic_coeff > 0``, ``("agents","return")``. Coefficients are the loss config's
     ``imitation_coeff``, ``valid_coeff``, ``blocking_coeff`` and ``critic_coeff``.
+
+    With ``loss_cfg.imitation_ranking`` = ``s`` > 0 the cross-entropy's target is
+    ``(1 - s) * onehot(expert) + s * cost_to_go_ranking(observation)``: the expert's action
+    stays first while the other four are ordered by their cost-to-go, instead of being pushed
+    down alike (a single label says nothing about the second choice that a shield or a
+    sampled decoding falls back on).
 
     ``accuracy`` is the share of real agent-steps on which the greedy (masked where the model
     masks) action equals the expert's: the quantity that decides greedy success.
@@ -74,7 +119,12 @@ class ImitationLoss(LossModule):
         expert = td.get(EXPERT_ACTION)
         steps = td.get(STEP_VALID).to(torch.bool)  # [E, T, 1]
         rows = steps.expand_as(expert)  # [E, T, A]
-        ce = F.cross_entropy(logits.flatten(0, -2), expert.flatten(), reduction="none")
+        target = F.one_hot(expert, logits.shape[-1]).to(logits.dtype)
+        share = float(self.cfg.imitation_ranking)
+        if share > 0:
+            ranking = cost_to_go_ranking(td.get(keys.OBSERVATION)).to(logits.dtype)
+            target = (1.0 - share) * target + share * ranking
+        ce = F.cross_entropy(logits.flatten(0, -2), target.flatten(0, -2), reduction="none")
         aux = self.aux_heads(td)
         action_mask = td.get(keys.ACTION_MASK)
         valid_bce = F.binary_cross_entropy_with_logits(

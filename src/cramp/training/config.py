@@ -327,6 +327,10 @@ class EvalConfig:
 MIXTURE_REQUIRED = ("size", "density", "num_agents")
 
 
+DAGGER_DECODES = ("greedy", "sample")
+"""``pretrain.dagger_decode``: the decodings of :class:`cramp.policy.Execution`."""
+
+
 @dataclass
 class MixtureComponent:
     """One instance distribution of ``pretrain.mixture``: the ``env`` config with ``size``,
@@ -397,6 +401,11 @@ class PretrainConfig:
     episode's worst window (more than ``relabel_threshold`` steps lost against the expert)
     becomes an expert episode from that state; such episodes are at most ``relabel_share`` of
     the batches.
+
+    ``dagger_decode`` (``greedy`` | ``sample`` at ``dagger_temperature``) and ``dagger_shield``
+    choose how the policy acts in the DAgger rounds (:class:`cramp.policy.Execution`, PRIMAL's
+    valid-action mask as the model's ``greedy_valid_only`` says): the states labelled are the
+    ones the policy reaches the way it is executed, so train for the shipped execution.
     """
 
     episodes: int = 3000
@@ -424,6 +433,9 @@ class PretrainConfig:
     relabel_share: float = 0.25
     relabel_planner: str = "lacam"
     relabel_time_limit: float = 2.0
+    dagger_decode: str = "greedy"
+    dagger_temperature: float = 1.0
+    dagger_shield: bool = False
 
     def problems(self) -> list[str]:
         out = self._mixture_structure_problems()
@@ -472,6 +484,13 @@ class PretrainConfig:
         if self.fallback_planner is not None and self.fallback_planner not in EXPERT_PLANNERS:
             out.append(f"fallback_planner must be null or one of {EXPERT_PLANNERS}, "
                        f"got {self.fallback_planner!r}")
+        if self.dagger_decode not in DAGGER_DECODES:
+            out.append(f"dagger_decode must be one of {list(DAGGER_DECODES)}, "
+                       f"got {self.dagger_decode!r}")
+        if not _is_number(self.dagger_temperature) or self.dagger_temperature <= 0:
+            out.append(f"dagger_temperature must be > 0, got {self.dagger_temperature!r}")
+        if not isinstance(self.dagger_shield, bool):
+            out.append(f"dagger_shield must be true or false, got {self.dagger_shield!r}")
         return out
 
     def _mixture_structure_problems(self) -> list[str]:

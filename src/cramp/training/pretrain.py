@@ -38,9 +38,11 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from cramp.experts.shield import PIBTShield
 from cramp.models import ModelConfig, keys
 from cramp.objectives.imitation import RETURN, STEP_VALID, ImitationLoss
 from cramp.objectives.loss import EXPERT_ACTION
+from cramp.policy import ACTION_ORDER, Execution, acting_policy, shield_for
 from cramp.training.collectors import derive_seed
 from cramp.training.config import TrainEnvConfig
 from cramp.training.environment import make_training_env
@@ -486,6 +488,33 @@ def _expert_first_actions(
     return labels, answered
 
 
+def _shield_actions(guard: PIBTShield, td: TensorDictBase, live: np.ndarray,
+                    first: bool) -> None:
+    """The CS-PIBT shield's collision-free joint action in place of the decoded one (live envs
+    only), as :func:`cramp.policy.run_episodes` executes a shielded policy."""
+    positions = td.get(keys.agent_key("position")).cpu().numpy()
+    goals = td.get(keys.agent_key("goal")).cpu().numpy()
+    if first:
+        guard.reset(positions, goals)
+    order = td.get(ACTION_ORDER).cpu().numpy().astype(np.int64, copy=False)
+    td.set(keys.ACTION, torch.as_tensor(guard.step(positions, goals, order, envs=live)))
+
+
+def dagger_actor(modules: Any, pre: Any, model_cfg: ModelConfig, fov: int,
+                 seed: int) -> Callable[[TensorDictBase], TensorDictBase]:
+    """The policy that plays a DAgger round: the greedy module, or the network under the
+    :class:`cramp.policy.Execution` of ``pre.dagger_decode`` / ``dagger_temperature`` /
+    ``dagger_shield`` (seeded per round) when the round must visit the states of the
+    execution that will be shipped. A shielded round needs the whole ranking, so it always
+    goes through :func:`cramp.policy.acting_policy`."""
+    if pre.dagger_decode == "greedy" and not pre.dagger_shield:
+        return modules.greedy_policy
+    execution = Execution(decode=pre.dagger_decode, temperature=float(pre.dagger_temperature),
+                          mask="valid" if model_cfg.greedy_valid_only else "none",
+                          shield="pibt" if pre.dagger_shield else "none", seed=int(seed))
+    return acting_policy(modules, execution, fov)
+
+
 @torch.no_grad()
 def collect_corrections(
     greedy_policy: Callable[[TensorDictBase], TensorDictBase],
@@ -500,6 +529,7 @@ def collect_corrections(
     fallback: str | None = None,
     counts: dict[str, int] | None = None,
     trace: dict[str, Any] | None = None,
+    shield: bool = False,
 ) -> TensorDictBase:
     """One DAgger round (Ross et al. 2011): the greedy policy plays ``num_episodes`` fresh
     random instances (at most ``env_cfg.max_steps`` steps); at every step the expert plans from
@@ -516,7 +546,10 @@ def collect_corrections(
     :func:`_expert_first_actions` (the labeller per state, and its labels by source).
     ``trace`` (when given) receives the round's ``instances``, the ``positions`` the policy
     reached before every step (int64 ``[E, T, A, 2]``) and ``live`` (bool ``[E, T]``: the
-    episode had not ended), for :func:`hard_state_demonstrations`.
+    episode had not ended), for :func:`hard_state_demonstrations`. ``greedy_policy`` may be
+    any acting module (:func:`dagger_actor`); with ``shield`` it must rank all five actions
+    (``("agents","action_order")``) and the CS-PIBT shield makes its joint action
+    collision-free before the env steps, as a shielded policy is executed.
     """
     from cramp.instances import random_instance
 
@@ -525,6 +558,7 @@ def collect_corrections(
                  for _ in range(num_episodes)]
     env = make_training_env(env_cfg, model_cfg, num_episodes, seed=0, instances=instances)
     td = env.reset()
+    guard = shield_for(env) if shield else None
     live = np.ones(num_episodes, dtype=bool)
     steps, labels, valid = [], [], []
     visited, alive = [], []
@@ -542,6 +576,8 @@ def collect_corrections(
                 live, fallback, counts,
             )
             td = greedy_policy(td)
+            if guard is not None:
+                _shield_actions(guard, td, live, first=step == 0)
             stepped, td = env.step_and_maybe_reset(td)
             steps.append(stepped.select(*_STEP_KEYS))
             labels.append(torch.as_tensor(label))
@@ -802,12 +838,14 @@ def run_pretraining(
         # component's envs (their primers size the LSTM state).
         comp = components[rounds % len(components)]
         trace: dict[str, Any] = {}
+        actor = dagger_actor(modules, pre, cfg.model, comp.env.fov,
+                             derive_seed(seed, f"dagger-{rounds}"))
         with deployed():
             corrections = collect_corrections(
-                modules.greedy_policy, comp.env, cfg.model, pre.dagger_episodes,
+                actor, comp.env, cfg.model, pre.dagger_episodes,
                 seed + 1 + rounds, comp.planner, pre.dagger_time_limit, cfg.expert.inflation,
                 should_stop=out_of_time, fallback=_fallback(pre, comp.planner),
-                counts=label_counts, trace=trace,
+                counts=label_counts, trace=trace, shield=bool(pre.dagger_shield),
             )
         new = _split_by_length(corrections, max(1, pre.batch_episodes // 2))
         if pre.relabel_every and trace and not out_of_time():
