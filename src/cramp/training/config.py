@@ -372,8 +372,8 @@ class PretrainConfig:
     the expert labels every state it reached (``dagger_time_limit`` per plan), and one epoch
     over all data follows. ``max_minutes`` bounds the phase (0 = no limit); ``only`` stops the
     run after it (checkpointed). RL then continues at ``finetune_lr`` (null = ``optim.lr``).
-    ``episodes`` 0 disables the phase. Skipped on ``resume`` (it ran before the first
-    checkpoint).
+    ``episodes`` 0 disables the phase. A ``resume`` continues an unfinished phase where it
+    stopped (:mod:`cramp.training.pretrain_resume`) and skips a finished one.
 
     ``ema_decay`` keeps an exponential moving average of the weights over the cloning updates
     (0 = off); the averaged weights play the DAgger rounds and the held-out evaluation and are

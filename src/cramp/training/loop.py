@@ -18,6 +18,7 @@ and ``collector.reset_each_batch=true`` every batch starts fresh episodes from
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import signal
 import time
@@ -57,6 +58,8 @@ from cramp.training.environment import CurriculumEnvConfig, make_training_env
 from cramp.training.metrics import MetricsWriter, batch_metrics, console_line, tensor_stats
 from cramp.training.objective import build_objective, total_loss
 from cramp.training.preemption import hand_over, requeue_signal
+from cramp.training.pretrain import run_pretraining
+from cramp.training.pretrain_resume import PretrainProgress
 from cramp.training.provenance import collection_metrics
 from cramp.training.rng import capture_rng_state, restore_rng_state, seed_everything
 
@@ -129,7 +132,8 @@ def held_out_instances(cfg: TrainConfig) -> list:
 
 def _comparable(tree: dict) -> dict:
     # Keys a resumed run may change freely (how long, how often, where logs go).
-    # pretrain: it runs before the first checkpoint, so a resumed run never repeats it.
+    # pretrain: a finished phase is never repeated, and one resumed mid-way checks its own
+    # settings (PretrainProgress.setting_changes), so its budget may grow.
     skip = {"resume", "total_frames", "max_minutes", "logger", "checkpoint", "eval", "pretrain"}
     return {k: v for k, v in tree.items() if k not in skip}
 
@@ -147,6 +151,9 @@ class Trainer:
         self.agent_steps = 0
         self.wall_s = 0.0
         self.last_checkpoint: Path | None = None
+        # Where the imitation phase stands (saved in every checkpoint once it started), so a
+        # resumed run continues it rather than skipping to RL.
+        self.pretrain_progress: PretrainProgress | None = None
         # Curriculum (Paper III-G), when the ``curriculum`` group is set; built in _setup.
         self.curriculum: CurriculumFeedback | None = None
 
@@ -235,6 +242,17 @@ class Trainer:
         if self.curriculum is not None:
             # Level, counters and boost buffer continue where the checkpoint left them.
             self.curriculum.load_checkpoint_entry(payload["curriculum"])
+        if payload.get("pretrain") is not None:
+            try:
+                self.pretrain_progress = PretrainProgress.from_payload(
+                    payload["pretrain"], str(loaded.path))
+            except (TypeError, ValueError) as err:
+                raise ConfigError([f"resume: {err}"]) from None
+            progress = self.pretrain_progress
+            if not progress.finished:
+                problems = progress.setting_changes(_plain_pretrain(self.cfg))
+                if problems:
+                    raise ConfigError(problems)
         print(f"resumed from {loaded.path} (iteration {self.iteration}, frames {self.frames})")
 
     # -- checkpoints ----------------------------------------------------------------------------
@@ -255,6 +273,8 @@ class Trainer:
         }
         if self.curriculum is not None:
             payload["curriculum"] = self.curriculum.checkpoint_entry()
+        if self.pretrain_progress is not None:
+            payload["pretrain"] = self.pretrain_progress.to_payload()
         self.last_checkpoint = ckpt.save(
             self.ckpt_dir, payload, frames=self.frames, keep_last=self.cfg.checkpoint.keep_last
         )
@@ -324,9 +344,18 @@ class Trainer:
 
     # -- offline pretraining -------------------------------------------------------------------
     def _pretrain(self, writer: MetricsWriter, stop: StopFlag, start: float,
-                  start_wall: float) -> None:
-        """Imitation pretraining (:mod:`cramp.training.pretrain`) before the first RL batch."""
-        from cramp.training.pretrain import run_pretraining
+                  start_wall: float, resume: PretrainProgress | None = None) -> None:
+        """Imitation pretraining (:mod:`cramp.training.pretrain`) before the first RL batch,
+        or the rest of it (``resume``). A checkpoint after the cloning pass and after every
+        DAgger round records where the phase stands."""
+
+        def checkpoint(progress: PretrainProgress) -> None:
+            self.wall_s = start_wall + (time.monotonic() - start)
+            if progress.finished:
+                # Done: only the position is kept, not the phase's optimizer and averages.
+                progress = dataclasses.replace(progress, state={})
+            self.pretrain_progress = progress
+            self.save_checkpoint("pretrain")
 
         def write_row(row: dict[str, float]) -> None:
             self.wall_s = start_wall + (time.monotonic() - start)
@@ -337,7 +366,8 @@ class Trainer:
         evaluate = self.evaluate if self.eval_env is not None else None
         run_pretraining(self.cfg, self.modules, self.run_dir, evaluate, write_row,
                         lambda: stop.reason is not None,
-                        seed=derive_seed(self.cfg.seed, "pretrain"))
+                        seed=derive_seed(self.cfg.seed, "pretrain"), resume=resume,
+                        checkpoint=checkpoint)
         self.wall_s = start_wall + (time.monotonic() - start)
 
     # -- the run --------------------------------------------------------------------------------
@@ -376,8 +406,11 @@ class Trainer:
         last_ckpt_time = time.monotonic()
         iterator = iter(collector)
         try:
-            if loaded_payload is None and cfg.pretrain.episodes > 0:
-                self._pretrain(writer, stop, start, start_wall)
+            progress = self.pretrain_progress
+            continuing = progress is not None and not progress.finished
+            if cfg.pretrain.episodes > 0 and (loaded_payload is None or continuing):
+                self._pretrain(writer, stop, start, start_wall,
+                               resume=progress if continuing else None)
                 if stop.reason is not None or cfg.pretrain.only:
                     reason = stop.reason or "pretrain_only"
                     self.save_checkpoint(reason)
@@ -455,6 +488,11 @@ class Trainer:
         if cfg.max_minutes and (time.monotonic() - start) >= cfg.max_minutes * 60:
             return "max_minutes"
         return None
+
+
+def _plain_pretrain(cfg: TrainConfig) -> dict[str, Any]:
+    """``cfg.pretrain`` as the plain data a checkpoint's pretraining position records."""
+    return json.loads(json.dumps(to_plain_dict(cfg)["pretrain"], default=str))
 
 
 def _widened_inputs(stored: dict[str, Any], target: dict[str, Any]) -> dict[str, Any]:

@@ -46,6 +46,13 @@ from cramp.policy import ACTION_ORDER, Execution, acting_policy, shield_for
 from cramp.training.collectors import derive_seed
 from cramp.training.config import TrainEnvConfig
 from cramp.training.environment import make_training_env
+from cramp.training.pretrain_resume import (
+    PretrainProgress,
+    load_round,
+    replay_round,
+    round_path,
+    save_round,
+)
 
 __all__ = [
     "DemonstrationSet",
@@ -395,6 +402,19 @@ class WeightAverage:
         """Leave the averaged weights in the module for good."""
         self._copy(self.params, self.average)
 
+    def state(self) -> dict[str, Any]:
+        """The average, its update count and the trained weights under it (a checkpoint)."""
+        return {"average": [a.detach().clone() for a in self.average], "count": self.count,
+                "trained": [p.detach().clone() for p in self.params]}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state`: the average and the trained weights in the module."""
+        if len(state["average"]) != len(self.params):
+            raise ValueError("WeightAverage: the saved average has another parameter list")
+        self._copy(self.average, state["average"])
+        self._copy(self.params, state["trained"])
+        self.count = int(state["count"])
+
 
 def behaviour_cloning(
     loss: ImitationLoss,
@@ -408,11 +428,14 @@ def behaviour_cloning(
     log: Callable[[dict[str, float]], None],
     seed: int,
     average: WeightAverage | None = None,
+    skip_updates: int = 0,
 ) -> dict[str, float]:
     """Up to ``epochs`` shuffled passes over ``batches``; stops early at ``deadline``
     (``time.monotonic()``) or when ``should_stop()``. ``log`` receives one row per epoch;
-    ``average`` (when given) is updated after every step. Returns the counters ``updates`` and
-    ``epochs`` (fractional when cut short)."""
+    ``average`` (when given) is updated after every step. ``skip_updates`` passes over the
+    first that many steps of the (seeded) order: an interrupted pass continues where it
+    stopped. Returns the counters ``updates`` (the ones taken here) and ``epochs``
+    (fractional when cut short)."""
     generator = torch.Generator().manual_seed(seed)
     params = [p for group in optimizer.param_groups for p in group["params"]]
     updates = 0
@@ -422,6 +445,9 @@ def behaviour_cloning(
         seen = 0
         order = torch.randperm(len(batches), generator=generator).tolist()
         for position, i in enumerate(order):
+            if skip_updates > 0:
+                skip_updates -= 1
+                continue
             if should_stop() or (deadline is not None and time.monotonic() >= deadline):
                 done_epochs = epoch + position / len(order)
                 if seen:
@@ -545,8 +571,10 @@ def collect_corrections(
     expert answered; no ``("agents","return")``). ``fallback`` and ``counts``: see
     :func:`_expert_first_actions` (the labeller per state, and its labels by source).
     ``trace`` (when given) receives the round's ``instances``, the ``positions`` the policy
-    reached before every step (int64 ``[E, T, A, 2]``) and ``live`` (bool ``[E, T]``: the
-    episode had not ended), for :func:`hard_state_demonstrations`. ``greedy_policy`` may be
+    reached before every step (int64 ``[E, T, A, 2]``), ``live`` (bool ``[E, T]``: the
+    episode had not ended), for :func:`hard_state_demonstrations`, and the joint ``actions``
+    executed (``[E, T, A]``, after the shield), which replay the round
+    (:func:`cramp.training.pretrain_resume.replay_round`). ``greedy_policy`` may be
     any acting module (:func:`dagger_actor`); with ``shield`` it must rank all five actions
     (``("agents","action_order")``) and the CS-PIBT shield makes its joint action
     collision-free before the env steps, as a shielded policy is executed.
@@ -560,7 +588,7 @@ def collect_corrections(
     td = env.reset()
     guard = shield_for(env) if shield else None
     live = np.ones(num_episodes, dtype=bool)
-    steps, labels, valid = [], [], []
+    steps, labels, valid, executed = [], [], [], []
     visited, alive = [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(env_cfg.max_steps):
@@ -580,6 +608,7 @@ def collect_corrections(
                 _shield_actions(guard, td, live, first=step == 0)
             stepped, td = env.step_and_maybe_reset(td)
             steps.append(stepped.select(*_STEP_KEYS))
+            executed.append(stepped.get(keys.ACTION).clone())
             labels.append(torch.as_tensor(label))
             valid.append(torch.as_tensor(live & answered))
             done = stepped.get(("next", "done")).reshape(-1).cpu().numpy()
@@ -589,7 +618,8 @@ def collect_corrections(
     env.close()
     if trace is not None:
         trace.update(instances=instances, positions=np.stack(visited, axis=1),
-                     live=np.stack(alive, axis=1))
+                     live=np.stack(alive, axis=1),
+                     actions=torch.stack(executed, dim=1).cpu().numpy())
     batch = torch.stack(steps, dim=1)
     batch.set(EXPERT_ACTION, torch.stack(labels, dim=1))
     batch.set(STEP_VALID, torch.stack(valid, dim=1).unsqueeze(-1))
@@ -752,6 +782,8 @@ def run_pretraining(
     write_row: Callable[[dict[str, float]], None],
     should_stop: Callable[[], bool],
     seed: int,
+    resume: PretrainProgress | None = None,
+    checkpoint: Callable[[PretrainProgress], None] | None = None,
 ) -> PhaseReport:
     """The whole offline phase of ``cfg.pretrain`` (a :class:`TrainConfig`) on ``modules``.
 
@@ -761,9 +793,18 @@ def run_pretraining(
     cloning epochs and every round, ``write_row`` gets a metrics row (``pretrain/*`` and, with
     ``evaluate``, the held-out ``eval/*``). Parameters are updated in place (a collector
     sharing them sees them).
+
+    Resumable: every round is recorded under ``<run dir>/pretrain/``
+    (:mod:`cramp.training.pretrain_resume`) and ``checkpoint`` (when given) receives the
+    phase's :class:`PretrainProgress` after the cloning pass, after every round and when a stop
+    request ends the phase early; ``resume`` (such a progress) continues from there: the same
+    demonstrations, the recorded rounds replayed, the optimizer, weight average and round
+    sampler restored, the rest of the budget. The network then holds the trained weights (not
+    the average) while the phase runs; the phase leaves the average in it when it finishes.
     """
     pre = cfg.pretrain
-    began = time.monotonic()
+    spent = resume.seconds if resume is not None else 0.0
+    began = time.monotonic() - spent
     deadline = began + pre.max_minutes * 60 if pre.max_minutes else None
     components = pretrain_components(cfg, Path(run_dir), seed)
     batches: list[TensorDictBase] = []
@@ -794,14 +835,29 @@ def run_pretraining(
                          detach_critic=True)
     optimizer = torch.optim.Adam(loss.parameters(), lr=pre.lr)
     average = WeightAverage(modules.network, pre.ema_decay) if pre.ema_decay > 0 else None
+    settings = _plain(pre)
 
     def deployed() -> contextlib.AbstractContextManager[None]:
         # The weights that act: the average when there is one (evaluation, DAgger rollouts).
         return average.applied() if average is not None else contextlib.nullcontext()
-    updates = rounds = 0
-    last: dict[str, float] = {}
+    progress = PretrainProgress(settings=settings)
     label_counts: dict[str, int] = {}
     relabelled = relabelled_batches = 0
+    if resume is not None:
+        progress = dataclasses.replace(resume, settings=settings)
+        optimizer.load_state_dict(resume.state["optimizer"])
+        if average is not None:
+            average.load_state(resume.state["average"])
+        round_rng.bit_generator.state = resume.state["round_rng"]
+        label_counts = dict(resume.counters.get("labels", {}))
+        relabelled = int(resume.counters.get("relabelled", 0))
+        relabelled_batches = int(resume.counters.get("relabelled_batches", 0))
+        for r in range(resume.rounds):
+            batches.extend(_recorded_round(run_dir, r, components, cfg))
+        print(f"pretrain: resuming at {resume.stage} (round {resume.rounds}, "
+              f"{resume.updates} updates, {resume.seconds:.0f} s of the budget spent)",
+              flush=True)
+    last: dict[str, float] = {}
 
     def keep(row: dict[str, float]) -> None:
         last.clear()
@@ -813,73 +869,196 @@ def run_pretraining(
         row.update({f"pretrain/labels_{k}": float(v) for k, v in label_counts.items()})
         if pre.relabel_every:
             row["pretrain/relabelled_episodes"] = float(relabelled)
-        row.update({"pretrain/round": float(rounds), "pretrain/updates": float(updates),
+        row.update({"pretrain/round": float(progress.rounds),
+                    "pretrain/updates": float(progress.updates),
                     "pretrain/seconds": time.monotonic() - began})
         if evaluate is not None:
             with deployed():
                 row.update(evaluate())
         write_row(row)
-        print(f"pretrain {stage}: updates {updates} | imitation "
+        print(f"pretrain {stage}: updates {progress.updates} | imitation "
               f"{row.get('pretrain/loss_imitation', float('nan')):.3f} | accuracy "
               f"{row.get('pretrain/accuracy', float('nan')):.3f} | eval "
               f"{row.get('eval/success_rate', float('nan')):.2f} | "
               f"{time.monotonic() - began:.0f} s", flush=True)
 
+    def save(stage: str, finished: bool = False) -> None:
+        progress.stage, progress.finished = stage, finished
+        progress.seconds = time.monotonic() - began
+        progress.counters.update(labels=dict(label_counts), relabelled=relabelled,
+                                 relabelled_batches=relabelled_batches)
+        progress.state = {"optimizer": optimizer.state_dict(),
+                          "average": average.state() if average is not None else None,
+                          "round_rng": round_rng.bit_generator.state}
+        if checkpoint is not None:
+            # The checkpoint's model is the policy that acts (the average); the trained weights
+            # under it travel in the progress.
+            with deployed():
+                checkpoint(progress)
+
     def out_of_time() -> bool:
         return should_stop() or (deadline is not None and time.monotonic() >= deadline)
 
-    done = behaviour_cloning(loss, optimizer, batches, cfg.model, pre.epochs,
-                             cfg.optim.max_grad_norm, deadline, should_stop, keep, seed,
-                             average)
-    updates += int(done["updates"])
-    report("cloning")
-    while rounds < pre.dagger_rounds and not out_of_time():
-        # The network does not depend on the team size, so one greedy module plays every
-        # component's envs (their primers size the LSTM state).
+    def train(pass_batches: Sequence[TensorDictBase], epochs: int, stop_at: float | None,
+              pass_seed: int) -> bool:
+        """One cloning pass or round epoch, continued where a resumed one stopped; True when
+        it ran to its end."""
+        done = behaviour_cloning(loss, optimizer, pass_batches, cfg.model, epochs,
+                                 cfg.optim.max_grad_norm, stop_at, should_stop, keep,
+                                 pass_seed, average, skip_updates=progress.updates_in_stage)
+        progress.updates += int(done["updates"])
+        progress.updates_in_stage += int(done["updates"])
+        return done["epochs"] >= epochs
+
+    stopped = False
+    if progress.stage == "cloning":
+        complete = train(batches, pre.epochs, deadline, seed)
+        if not complete and should_stop():
+            save("cloning")
+            stopped = True
+        else:
+            progress.updates_in_stage = 0
+            report("cloning")
+            save("rounds")
+    while not stopped and progress.rounds < pre.dagger_rounds:
+        rounds = progress.rounds
         comp = components[rounds % len(components)]
-        trace: dict[str, Any] = {}
-        actor = dagger_actor(modules, pre, cfg.model, comp.env.fov,
-                             derive_seed(seed, f"dagger-{rounds}"))
-        with deployed():
-            corrections = collect_corrections(
-                actor, comp.env, cfg.model, pre.dagger_episodes,
-                seed + 1 + rounds, comp.planner, pre.dagger_time_limit, cfg.expert.inflation,
-                should_stop=out_of_time, fallback=_fallback(pre, comp.planner),
-                counts=label_counts, trace=trace, shield=bool(pre.dagger_shield),
-            )
-        new = _split_by_length(corrections, max(1, pre.batch_episodes // 2))
-        if pre.relabel_every and trace and not out_of_time():
-            hard = hard_state_demonstrations(
-                trace, comp.env, pre.relabel_planner, pre.relabel_every,
-                pre.relabel_threshold, pre.relabel_time_limit, cfg.expert.inflation,
-            )
-            # Capped share of the data: the relabelled states are the hardest ones, and a set
-            # made mostly of them would forget the ordinary states the policy already solves.
-            room = int(pre.relabel_share * (len(batches) + len(new))) - relabelled_batches
-            if hard is not None and room > 0:
-                extra = replay_demonstrations(hard, comp.env, cfg.model, pre.batch_episodes,
-                                              cfg.loss.gamma)[:room]
-                new.extend(extra)
-                relabelled_batches += len(extra)
-                relabelled += len(hard)
-        batches.extend(new)
-        rounds += 1
-        if deadline is not None:
-            # Anneal towards the end of the budget: late rounds add few new states, and a full
-            # step on them makes the greedy policy swing from round to round.
-            left = max(0.0, (deadline - time.monotonic()) / (pre.max_minutes * 60))
-            for group in optimizer.param_groups:
-                group["lr"] = pre.lr * (0.25 + 0.75 * left)
-        this_round = _round_batches(batches, len(new), pre.round_batches, round_rng)
+        if progress.stage == "round":
+            # Resumed inside this round's epoch: its data is among the replayed rounds, and
+            # the sampler's state is the one from before its selection.
+            new_count = int(progress.counters.get("round_new", 0))
+        else:
+            if out_of_time():
+                break
+            played = _play_round(cfg, modules, components, run_dir, seed, rounds, batches,
+                                 deployed, out_of_time, should_stop, label_counts)
+            if played is None:  # stop request mid-round: the round is played again
+                stopped = True
+                break
+            new_count, trace = played
+            extra = _relabel_round(cfg, run_dir, rounds, comp, batches, trace,
+                                   relabelled_batches, out_of_time)
+            new_count += extra["batches"]
+            relabelled_batches += extra["batches"]
+            relabelled += extra["episodes"]
+            progress.rounds = rounds + 1
+            progress.counters["round_new"] = new_count
+            progress.updates_in_stage = 0
+            if deadline is not None:
+                # Anneal towards the end of the budget: late rounds add few new states, and a
+                # full step on them makes the greedy policy swing from round to round.
+                left = max(0.0, (deadline - time.monotonic()) / (pre.max_minutes * 60))
+                for group in optimizer.param_groups:
+                    group["lr"] = pre.lr * (0.25 + 0.75 * left)
+            save("round")
+        sampler_state = round_rng.bit_generator.state
+        this_round = _round_batches(batches, new_count, pre.round_batches, round_rng)
         # A round cut by the budget still trains on what it labelled (its corrections cost the
         # most; dropping them wasted the last, hardest round): the deadline does not cut this
         # epoch, which overruns the budget by at most one capped epoch. A stop request does.
-        done = behaviour_cloning(loss, optimizer, this_round, cfg.model, 1,
-                                 cfg.optim.max_grad_norm, None, should_stop, keep,
-                                 seed + rounds, average)
-        updates += int(done["updates"])
-        report(f"round {rounds}" if len(components) == 1 else f"round {rounds} [{comp.name}]")
+        if not train(this_round, 1, None, seed + progress.rounds):
+            round_rng.bit_generator.state = sampler_state  # the resumed epoch redraws it
+            save("round")
+            stopped = True
+            break
+        progress.updates_in_stage = 0
+        progress.counters.pop("round_new", None)
+        stage = (f"round {progress.rounds}" if len(components) == 1
+                 else f"round {progress.rounds} [{comp.name}]")
+        report(stage)
+        save("rounds")
+    if not stopped:
+        stopped = should_stop()
     if average is not None:
         average.commit()
-    return PhaseReport(episodes, source, updates, rounds, time.monotonic() - began,
-                       should_stop())
+    if not stopped:
+        save("rounds", finished=True)
+    return PhaseReport(episodes, source, progress.updates, progress.rounds,
+                       time.monotonic() - began, stopped)
+
+
+def _plain(pre: Any) -> dict[str, Any]:
+    """The ``pretrain`` config as plain data (a checkpoint stores which settings made it)."""
+    out = dataclasses.asdict(pre) if dataclasses.is_dataclass(pre) else dict(pre)
+    return json.loads(json.dumps(out, default=str))
+
+
+def _play_round(cfg: Any, modules: Any, components: Sequence[PretrainComponent], run_dir: Path,
+                seed: int, rounds: int, batches: list[TensorDictBase],
+                deployed: Callable[[], contextlib.AbstractContextManager[None]],
+                out_of_time: Callable[[], bool], should_stop: Callable[[], bool],
+                label_counts: dict[str, int]) -> tuple[int, dict[str, Any]] | None:
+    """Play, label and record DAgger round ``rounds``; append its batches to ``batches`` and
+    return how many, with the round's trace. None when a stop request cut it: nothing is kept
+    and a resumed phase plays the round again (same seed, same weights). A round cut by the
+    budget keeps what it labelled."""
+    pre = cfg.pretrain
+    comp = components[rounds % len(components)]
+    trace: dict[str, Any] = {}
+    actor = dagger_actor(modules, pre, cfg.model, comp.env.fov,
+                         derive_seed(seed, f"dagger-{rounds}"))
+    counts: dict[str, int] = {}
+    with deployed():
+        corrections = collect_corrections(
+            actor, comp.env, cfg.model, pre.dagger_episodes,
+            seed + 1 + rounds, comp.planner, pre.dagger_time_limit, cfg.expert.inflation,
+            should_stop=out_of_time, fallback=_fallback(pre, comp.planner),
+            counts=counts, trace=trace, shield=bool(pre.dagger_shield),
+        )
+    if should_stop():
+        return None
+    for k, v in counts.items():
+        label_counts[k] = label_counts.get(k, 0) + v
+    save_round(round_path(run_dir, rounds), trace["instances"], trace["actions"],
+               corrections.get(EXPERT_ACTION).numpy(),
+               corrections.get(STEP_VALID).squeeze(-1).numpy(), {"component": comp.name})
+    new = _split_by_length(corrections, max(1, pre.batch_episodes // 2))
+    batches.extend(new)
+    return len(new), trace
+
+
+def _relabel_round(cfg: Any, run_dir: Path, rounds: int, comp: PretrainComponent,
+                   batches: list[TensorDictBase], trace: dict[str, Any],
+                   relabelled_batches: int, out_of_time: Callable[[], bool]) -> dict[str, int]:
+    """Hard-state relabelling of round ``rounds`` (``pretrain.relabel_every``): the expert
+    episodes from the worst windows of its ``trace``, within ``relabel_share`` of all batches
+    (``relabelled_batches`` taken so far), appended to ``batches`` and recorded beside the
+    round."""
+    pre = cfg.pretrain
+    if not pre.relabel_every or not trace or out_of_time():
+        return {"batches": 0, "episodes": 0}
+    hard = hard_state_demonstrations(
+        trace, comp.env, pre.relabel_planner, pre.relabel_every,
+        pre.relabel_threshold, pre.relabel_time_limit, cfg.expert.inflation,
+    )
+    # Capped share of the data: the relabelled states are the hardest ones, and a set made
+    # mostly of them would forget the ordinary states the policy already solves.
+    room = int(pre.relabel_share * len(batches)) - relabelled_batches
+    if hard is None or room <= 0:
+        return {"batches": 0, "episodes": 0}
+    extra = replay_demonstrations(hard, comp.env, cfg.model, pre.batch_episodes,
+                                  cfg.loss.gamma)[:room]
+    hard.meta["taken_batches"] = len(extra)
+    save_demonstrations(hard, round_path(run_dir, rounds, "relabelled"))
+    batches.extend(extra)
+    return {"batches": len(extra), "episodes": len(hard)}
+
+
+def _recorded_round(run_dir: Path, rounds: int, components: Sequence[PretrainComponent],
+                    cfg: Any) -> list[TensorDictBase]:
+    """The batches round ``rounds`` added, rebuilt from its records."""
+    pre = cfg.pretrain
+    comp = components[rounds % len(components)]
+    record = load_round(round_path(run_dir, rounds))
+    if record["meta"].get("component") != comp.name:
+        raise ValueError(f"{round_path(run_dir, rounds)}: recorded on component "
+                         f"{record['meta'].get('component')!r}, this mixture plays {comp.name!r}")
+    corrections = replay_round(record, comp.env, cfg.model, _STEP_KEYS)
+    out = _split_by_length(corrections, max(1, pre.batch_episodes // 2))
+    hard_path = round_path(run_dir, rounds, "relabelled")
+    if hard_path.is_file():
+        hard = load_demonstrations(hard_path)
+        taken = int(hard.meta.get("taken_batches", 0))
+        out.extend(replay_demonstrations(hard, comp.env, cfg.model, pre.batch_episodes,
+                                         cfg.loss.gamma)[:taken])
+    return out
