@@ -1,0 +1,116 @@
+"""The held-out validation set that decides whether new weights replace the shipped ones.
+
+Never the benchmark sets (they are for evaluation only): fresh random 20x20 instances from
+:func:`cramp.instances.random_instance` with one fixed seed, 16 per cell for 8 / 16 / 32
+agents at obstacle densities 0.1 / 0.2 / 0.3 (the Table I region where policies differ), under
+the paper's protocol (priority collisions, 256 steps). Weights are compared by the number of
+solved instances under the execution they will be shipped with::
+
+    python -m cramp.evaluation.validation shipped runs/learner5 --execution sample
+
+prints one row per checkpoint and execution: success % per cell and the total.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from cramp.evaluation.checkpoint_policy import load_checkpoint_provider
+from cramp.evaluation.metrics import aggregate
+from cramp.evaluation.policies import run_policy_on_set
+from cramp.evaluation.protocol import InstanceSet
+from cramp.instances import random_instance
+from cramp.policy import Execution
+
+__all__ = ["VALIDATION_SEED", "ValidationRow", "main", "validation_sets", "validate_checkpoint"]
+
+VALIDATION_SEED = 20261217
+TEAMS = (8, 16, 32)
+DENSITIES = (0.1, 0.2, 0.3)
+PER_CELL = 16
+SIZE = 20
+MAX_STEPS = 256
+
+
+def validation_sets(seed: int = VALIDATION_SEED, per_cell: int = PER_CELL) -> list[InstanceSet]:
+    """The nine cells, drawn from one generator in a fixed order (teams outer, densities
+    inner), so the set is the same on every machine and in every run."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for agents in TEAMS:
+        for density in DENSITIES:
+            instances = [random_instance(SIZE, density, agents, rng) for _ in range(per_cell)]
+            out.append(InstanceSet(
+                suite="validation", name=f"{agents}a_d{density}", num_agents=agents, size=SIZE,
+                density=density, max_steps=MAX_STEPS, collision_system="priority",
+                instances=instances,
+            ))
+    return out
+
+
+@dataclass(frozen=True)
+class ValidationRow:
+    """One checkpoint under one execution: successes per cell (in `validation_sets` order)."""
+
+    checkpoint: str
+    execution: str
+    successes: tuple[int, ...]
+    per_cell: int
+    seconds: float
+
+    @property
+    def total(self) -> int:
+        return int(sum(self.successes))
+
+    def line(self) -> str:
+        cells = " ".join(f"{100 * s / self.per_cell:4.0f}" for s in self.successes)
+        count = self.per_cell * len(self.successes)
+        return (f"{self.checkpoint:32s} {self.execution:22s} {cells} | "
+                f"{self.total}/{count} ({self.seconds:.0f} s)")
+
+
+def validate_checkpoint(checkpoint: str | None, execution: Execution,
+                        sets: Sequence[InstanceSet]) -> ValidationRow:
+    """Play every validation instance with ``checkpoint`` (None: the shipped policy)."""
+    began = time.monotonic()
+    provider = load_checkpoint_provider(checkpoint, execution=execution)
+    successes = tuple(int(aggregate(run_policy_on_set(provider, s))["successes"]) for s in sets)
+    return ValidationRow(checkpoint or "shipped", execution.label(), successes,
+                         len(sets[0].instances), time.monotonic() - began)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m cramp.evaluation.validation",
+        description="Success of checkpoints on the held-out validation set (not a benchmark).")
+    parser.add_argument("checkpoints", nargs="+",
+                        help="checkpoint files or run dirs; 'shipped' for the shipped policy")
+    parser.add_argument("--execution", action="append", choices=("greedy", "sample", "shield"),
+                        help="decoding(s) to validate (repeatable; default: sample, the "
+                             "shipped default)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    executions = {"greedy": Execution(decode="greedy"), "sample": Execution(decode="sample"),
+                  "shield": Execution(decode="sample", shield="pibt")}
+    sets = validation_sets()
+    # Columns: agents / density of each cell, in order.
+    print(f"{'checkpoint':32s} {'execution':22s} "
+          + " ".join(f"{s.num_agents}/{s.density:g}" for s in sets))
+    for name in args.checkpoints:
+        for kind in args.execution or ["sample"]:
+            row = validate_checkpoint(None if name == "shipped" else name, executions[kind],
+                                      sets)
+            print(row.line(), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

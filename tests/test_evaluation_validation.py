@@ -1,0 +1,41 @@
+"""The held-out validation set: fixed, disjoint from the benchmarks, and scored per cell."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cramp.evaluation import validation as V
+from cramp.evaluation.protocol import build_suite
+from cramp.instances import random_instance
+from cramp.policy import Execution
+
+
+def test_the_set_is_fixed_and_drawn_in_the_documented_order():
+    sets = V.validation_sets()
+    assert [(s.num_agents, s.density) for s in sets] == [
+        (a, d) for a in (8, 16, 32) for d in (0.1, 0.2, 0.3)]
+    rng = np.random.default_rng(20261217)
+    first = [random_instance(20, 0.1, 8, rng) for _ in range(16)]
+    for got, want in zip(sets[0].instances, first, strict=True):
+        assert np.array_equal(got.grid, want.grid) and np.array_equal(got.starts, want.starts)
+    again = V.validation_sets()
+    assert all(np.array_equal(a.goals, b.goals)
+               for x, y in zip(sets, again, strict=True)
+               for a, b in zip(x.instances, y.instances, strict=True))
+
+
+def test_the_set_shares_no_map_with_the_table1_benchmark():
+    grids = {i.grid.tobytes() for s in V.validation_sets() for i in s.instances}
+    for bench in build_suite("table1"):
+        assert not any(i.grid.tobytes() in grids for i in bench.instances)
+
+
+def test_a_checkpoint_is_scored_per_cell(capsys):
+    sets = [dataclasses.replace(s, instances=s.instances[:1], ids=s.ids[:1])
+            for s in V.validation_sets()[:2]]
+    row = V.validate_checkpoint(None, Execution(decode="greedy"), sets)
+    assert row.checkpoint == "shipped" and len(row.successes) == 2
+    assert all(s in (0, 1) for s in row.successes) and row.per_cell == 1
+    assert row.line().startswith("shipped")
