@@ -75,9 +75,10 @@ def _solvable(instance) -> bool:
     [
         ("8_agents_20_size_0.3_density", 20, 20),
         ("32_agents_20_size_0.3_density", 10, 10),
-        # The densest set holds instances no planner here solves within a second (about one in
-        # eight, docs/lacam.md); the first eight hold two of them.
-        ("64_agents_20_size_0.3_density", 8, 5),
+        # The densest set: all but one of its 100 instances (87, unsolved by lacam3 as well) are
+        # solved within 0.1 s of CPU time (docs/lacam.md); one miss is allowed for a loaded
+        # machine.
+        ("64_agents_20_size_0.3_density", 8, 7),
         ("64_agents_80_size_0.3_density", 2, 2),
     ],
 )

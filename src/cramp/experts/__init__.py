@@ -21,6 +21,7 @@ _LAZY = {
     "Demonstration": ("cramp.experts.demonstrations", "Demonstration"),
     "DemonstrationError": ("cramp.experts.demonstrations", "DemonstrationError"),
     "plan_to_actions": ("cramp.experts.demonstrations", "plan_to_actions"),
+    "warmup": ("cramp.experts.lacam", "warmup"),
 }
 _SUBMODULES = {
     "bruteforce",

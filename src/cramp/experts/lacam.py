@@ -1,21 +1,27 @@
-"""LaCAM, Lazy Constraints Addition search for MAPF (Okumura, AAAI 2023), with PIBT inside.
+"""LaCAM, Lazy Constraints Addition search for MAPF (Okumura, AAAI 2023), with anytime refinement.
 
-LaCAM searches the space of *configurations* (one cell per agent). A high-level node holds a
-configuration, its parent, a PIBT priority per agent and a queue of *low-level constraint nodes*.
-A constraint node fixes the next cells of the first ``depth`` agents in the node's priority
-order; its children extend the constraint to one more agent in every possible way (stay or move
-to a neighbour). Successors are produced lazily: each visit of a high-level node pops one
-constraint node, adds its children to the queue and asks PIBT (`cramp.experts.pibt`) for a
-successor configuration that respects it. The open list is a stack (depth-first), so the search
-follows PIBT's greedy choice until a configuration repeats; the explored table (configuration ->
-node) catches repeats and returns the search to the repeated node (Paper Algorithm 1, with the
-open list of Sec. "LaCAM" and the PIBT generator of Sec. "Configuration Generator").
+`plan` runs four phases inside one time limit:
 
-Completeness: the constraint tree of a node enumerates every successor configuration (the tree
-of depth A lists every joint move), and configurations are finite, so when the open stack runs
-dry every reachable configuration has been expanded: "no_solution" is then a proof. LaCAM is
-*not* optimal: it returns the first goal configuration found, whose makespan and sum of costs are
-typically well above the optimum on crowded maps.
+1. **Tables.** Free-cell neighbours and one breadth-first goal-distance row per agent
+   (`cramp.experts.lacam_graph`); the table build reads the clock and stops at the deadline.
+2. **Guide paths.** Space utilisation optimisation (`cramp.experts.lacam_guide`, from
+   "Engineering LaCAM*"): one path per agent, at most 10 steps longer than its shortest, that
+   meets the other agents' paths as rarely as possible; PIBT prefers the guide's next cell.
+3. **Search.** LaCAM (`cramp.experts.lacam_search`) over configurations, with PIBT with swap as
+   its configuration generator (`cramp.experts.lacam_pibt`). A search that has not finished
+   within its iteration budget restarts with a fresh seed, freshly drawn guide paths and twice
+   the budget.
+4. **Refinement.** The first plan found is improved by large neighbourhood search (MAPF-LNS,
+   `cramp.experts.lacam_refine`): small groups of agents are replanned with space-time A*
+   around the others and the new paths kept when the sum of costs does not grow. This is the
+   "iterative refinement" of lacam3 (Okumura, "Engineering LaCAM*", AAMAS 2024). It stops at
+   the deadline, once every agent arrives at its goal distance (an optimal plan), or after
+   ``refine_patience`` iterations in a row without improvement.
+
+Completeness: LaCAM's constraint tree of a node eventually lists every joint move, and there
+are finitely many configurations, so a search that runs dry has expanded every reachable
+configuration and "no_solution" is a proof. Restarts keep completeness because budgets grow
+without bound. LaCAM is not optimal; the refinement lowers the sum of costs but proves nothing.
 
 Conflict model: vertex and swap conflicts are forbidden, following and rotations are allowed
 (POGEMA's ``soft`` rule; cramp's ``soft`` collision system executes the plans verbatim).
@@ -28,391 +34,52 @@ import numbers
 import time
 from typing import Any
 
-import numba
 import numpy as np
 
-from cramp.distances import UNREACHABLE, bfs_distance_maps
-from cramp.experts.pibt import EMPTY, pibt_step, random_next, seed_rng
+from cramp.experts.lacam_graph import distance_table, neighbor_table
+from cramp.experts.lacam_guide import guide_paths
+from cramp.experts.lacam_refine import refine as _refine
+from cramp.experts.lacam_search import (
+    FOUND,
+    NO_SOLUTION,
+    OUT_OF_BUDGET,
+    OUT_OF_MEMORY,
+    search,
+)
+from cramp.experts.pibt import seed_rng
 
-__all__ = ["DEFAULT_RESTART_ITERATIONS", "plan"]
-
-# Search outcome codes of the compiled kernel.
-_FOUND = 0
-_NO_SOLUTION = 1
-_TIMEOUT = 2
-_OUT_OF_BUDGET = 3
-
-# Counters returned by the kernel, by index.
-_ITERATIONS = 0  # low-level constraint nodes popped (search iterations)
-_HIGH_LEVEL_NODES = 1  # distinct configurations in the explored table
-_CONFIGURATIONS = 2  # successful PIBT calls (new or repeated configurations)
-_LOW_LEVEL_NODES = 3  # constraint nodes created
-_NUM_COUNTERS = 4
+__all__ = [
+    "DEFAULT_NEIGHBORHOOD",
+    "DEFAULT_REFINE_PATIENCE",
+    "DEFAULT_RESTART_ITERATIONS",
+    "plan",
+    "warmup",
+]
 
 DEFAULT_RESTART_ITERATIONS = 512
 """Iteration budget of `plan`'s first search (doubled on every restart)."""
 
+DEFAULT_REFINE_PATIENCE = 256
+"""Refinement iterations in a row without improvement after which `plan` stops refining."""
+
+DEFAULT_NEIGHBORHOOD = 4
+"""Agents replanned together in one refinement iteration."""
+
 # Budget that means "no budget" (the largest the compiled counter compares against).
 _NO_BUDGET = 2**62
 
-# How many search iterations run between two looks at the clock (each look leaves nopython mode).
-_CLOCK_WORK = 1024
-"""Agent-moves of search work between two clock reads (one iteration costs O(agents)), so the
-deadline is checked every ``max(1, _CLOCK_WORK // agents)`` iterations: often enough for
-thousands of agents, rarely enough to cost nothing for a few."""
+# Memory the search's node table, the guide's visit table and the refinement's space-time
+# tables may take (bytes); a phase that would need more is skipped (and says so in stats).
+_SEARCH_MEMORY = 1 << 30
+_GUIDE_MEMORY = 1 << 28
+_REFINE_MEMORY = 1 << 29
 
-_STEP_ROW = np.array([-1, 1, 0, 0], dtype=np.int64)
-_STEP_COL = np.array([0, 0, -1, 1], dtype=np.int64)
+# How much longer than its shortest path an agent's guide path may be (lacam3's default).
+_GUIDE_MARGIN = 10
 
-
-def _neighbor_table(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Free 4-neighbours of every cell as flat indices (``int32[V, 4]``, ``degree int32[V]``)."""
-    height, width = grid.shape
-    free = ~grid
-    neighbors = np.full((height * width, 4), EMPTY, dtype=np.int32)
-    degree = np.zeros(height * width, dtype=np.int32)
-    rows, cols = np.nonzero(free)
-    for k in range(4):
-        r = rows + _STEP_ROW[k]
-        c = cols + _STEP_COL[k]
-        inside = (r >= 0) & (r < height) & (c >= 0) & (c < width)
-        ok = inside.copy()
-        ok[inside] = free[r[inside], c[inside]]
-        src = (rows * width + cols)[ok]
-        # Neighbours fill each row's slots from the left, in up, down, left, right order.
-        neighbors[src, degree[src]] = (r[ok] * width + c[ok]).astype(np.int32)
-        degree[src] += 1
-    return neighbors, degree
-
-
-@numba.njit(cache=True)
-def _now() -> float:
-    with numba.objmode(now="float64"):
-        now = time.perf_counter()
-    return now
-
-
-@numba.njit(cache=True)
-def _hash_config(config: np.ndarray) -> np.uint64:
-    """64-bit hash of a configuration (multiply-xorshift over the cells)."""
-    h = np.uint64(0xCBF29CE484222325)
-    for k in range(config.shape[0]):
-        h ^= np.uint64(config[k]) + np.uint64(0x9E3779B97F4A7C15) + (h << np.uint64(6))
-        h *= np.uint64(0xFF51AFD7ED558CCD)
-        h ^= h >> np.uint64(29)
-    return h
-
-
-@numba.njit(cache=True)
-def _grow_2d(array: np.ndarray) -> np.ndarray:
-    bigger = np.empty((array.shape[0] * 2, array.shape[1]), dtype=array.dtype)
-    bigger[: array.shape[0]] = array
-    return bigger
-
-
-@numba.njit(cache=True)
-def _grow_1d(array: np.ndarray) -> np.ndarray:
-    bigger = np.empty(array.shape[0] * 2, dtype=array.dtype)
-    bigger[: array.shape[0]] = array
-    return bigger
-
-
-@numba.njit(cache=True)
-def _same(a: np.ndarray, b: np.ndarray) -> bool:
-    for k in range(a.shape[0]):
-        if a[k] != b[k]:
-            return False
-    return True
-
-
-@numba.njit(cache=True)
-def _table_find(
-    table: np.ndarray, node_hash: np.ndarray, configs: np.ndarray, config: np.ndarray, h: np.uint64
-) -> tuple[int, int]:
-    """Open-addressing lookup: (node id or EMPTY, slot where it is or would be inserted)."""
-    mask = table.shape[0] - 1
-    slot = np.int64(h & np.uint64(mask))
-    while True:
-        node = table[slot]
-        if node == EMPTY:
-            return EMPTY, slot
-        if node_hash[node] == h and _same(configs[node], config):
-            return node, slot
-        slot = (slot + 1) & mask
-
-
-@numba.njit(cache=True)
-def _rehash(table: np.ndarray, node_hash: np.ndarray, count: int) -> np.ndarray:
-    bigger = np.full(table.shape[0] * 2, EMPTY, dtype=np.int32)
-    mask = bigger.shape[0] - 1
-    for node in range(count):
-        slot = np.int64(node_hash[node] & np.uint64(mask))
-        while bigger[slot] != EMPTY:
-            slot = (slot + 1) & mask
-        bigger[slot] = node
-    return bigger
-
-
-@numba.njit(cache=True)
-def _search(
-    neighbors: np.ndarray,
-    degree: np.ndarray,
-    distance: np.ndarray,
-    starts: np.ndarray,
-    goals: np.ndarray,
-    rng: np.ndarray,
-    deadline: float,
-    swap: bool,
-    max_iterations: int,
-) -> tuple[int, np.ndarray, np.ndarray]:
-    """LaCAM's high-level search (Paper Algorithm 1). Returns (outcome, configs [T+1, A], counters).
-
-    High-level nodes live in parallel arrays indexed by node id; the low-level constraint nodes
-    of all of them share one pool, each high-level node owning a FIFO queue (linked through
-    ``low_next``) of its pending constraint nodes, so the constraint tree is expanded breadth
-    first as the paper prescribes.
-    """
-    num_agents = starts.shape[0]
-    num_cells = neighbors.shape[0]
-    counters = np.zeros(_NUM_COUNTERS, dtype=np.int64)
-
-    # High-level nodes.
-    capacity = 1024
-    configs = np.empty((capacity, num_agents), dtype=np.int32)
-    priorities = np.empty((capacity, num_agents), dtype=np.float64)
-    orders = np.empty((capacity, num_agents), dtype=np.int32)
-    parent = np.empty(capacity, dtype=np.int32)
-    node_hash = np.empty(capacity, dtype=np.uint64)
-    queue_head = np.empty(capacity, dtype=np.int32)
-    queue_tail = np.empty(capacity, dtype=np.int32)
-    table = np.full(4096, EMPTY, dtype=np.int32)
-    # Low-level constraint nodes: constraint on agent orders[owner, depth - 1] to go to `where`.
-    low_capacity = 8192
-    low_parent = np.empty(low_capacity, dtype=np.int32)
-    low_depth = np.empty(low_capacity, dtype=np.int32)
-    low_where = np.empty(low_capacity, dtype=np.int32)
-    low_next = np.empty(low_capacity, dtype=np.int32)
-    low_count = 0
-    # Open list: a stack of high-level node ids (repeats allowed, as in the paper).
-    open_stack = np.empty(1024, dtype=np.int32)
-    open_size = 0
-
-    # PIBT scratch.
-    current = np.empty(num_agents, dtype=np.int32)
-    next_cells = np.empty(num_agents, dtype=np.int32)
-    occupied_now = np.full(num_cells, EMPTY, dtype=np.int32)
-    occupied_next = np.full(num_cells, EMPTY, dtype=np.int32)
-    candidates = np.empty((num_agents, 5), dtype=np.int32)
-    candidate_count = np.empty(num_agents, dtype=np.int32)
-    candidate_next = np.empty(num_agents, dtype=np.int32)
-    swap_partner = np.empty(num_agents, dtype=np.int32)
-    keys = np.empty(5, dtype=np.float64)
-    stack = np.empty(num_agents, dtype=np.int32)
-    moves = np.empty(5, dtype=np.int32)
-
-    # Root node: initial priorities are the normalised start-goal distance, a tie-break in
-    # [0, 1) that favours agents with longer trips (PIBT paper, "epsilon_i").
-    node_count = 1
-    for i in range(num_agents):
-        configs[0, i] = starts[i]
-        priorities[0, i] = distance[i, starts[i]] / (num_cells + 1.0)
-    orders[0] = np.argsort(-priorities[0], kind="mergesort").astype(np.int32)
-    parent[0] = EMPTY
-    node_hash[0] = _hash_config(configs[0])
-    _, slot = _table_find(table, node_hash, configs, configs[0], node_hash[0])
-    table[slot] = 0
-    low_parent[0] = EMPTY
-    low_depth[0] = 0
-    low_where[0] = EMPTY
-    low_next[0] = EMPTY
-    low_count = 1
-    queue_head[0] = 0
-    queue_tail[0] = 0
-    open_stack[0] = 0
-    open_size = 1
-    counters[_HIGH_LEVEL_NODES] = 1
-
-    goal_node = EMPTY
-    if np.array_equal(configs[0], goals):
-        goal_node = 0
-    outcome = _NO_SOLUTION
-    if goal_node != EMPTY:
-        outcome = _FOUND
-
-    iterations = 0
-    clock_every = max(1, _CLOCK_WORK // max(1, num_agents))
-    while goal_node == EMPTY and open_size > 0:
-        iterations += 1
-        if iterations % clock_every == 0 and _now() > deadline:
-            outcome = _TIMEOUT
-            break
-        if iterations > max_iterations:
-            outcome = _OUT_OF_BUDGET
-            break
-        node = open_stack[open_size - 1]
-        low = queue_head[node]
-        if low == EMPTY:
-            # Every successor of this configuration has been generated: it is finished.
-            open_size -= 1
-            continue
-        queue_head[node] = low_next[low]
-        if queue_head[node] == EMPTY:
-            queue_tail[node] = EMPTY
-        depth = low_depth[low]
-
-        # Lazy expansion of the constraint tree: constrain the next agent in priority order to
-        # each of its possible next cells, in random order.
-        if depth < num_agents:
-            agent = orders[node, depth]
-            here = configs[node, agent]
-            count = degree[here] + 1
-            for k in range(count - 1):
-                moves[k] = neighbors[here, k]
-            moves[count - 1] = here
-            for k in range(count - 1, 0, -1):
-                j = int(random_next(rng) % np.uint64(k + 1))
-                moves[k], moves[j] = moves[j], moves[k]
-            if low_count + count > low_capacity:
-                low_parent = _grow_1d(low_parent)
-                low_depth = _grow_1d(low_depth)
-                low_where = _grow_1d(low_where)
-                low_next = _grow_1d(low_next)
-                low_capacity = low_parent.shape[0]
-            for k in range(count):
-                child = low_count
-                low_count += 1
-                low_parent[child] = low
-                low_depth[child] = depth + 1
-                low_where[child] = moves[k]
-                low_next[child] = EMPTY
-                if queue_tail[node] == EMPTY:
-                    queue_head[node] = child
-                else:
-                    low_next[queue_tail[node]] = child
-                queue_tail[node] = child
-
-        # Configuration generation: apply the constraints, then PIBT for everyone else.
-        for i in range(num_agents):
-            current[i] = configs[node, i]
-            next_cells[i] = EMPTY
-            occupied_now[current[i]] = i
-        feasible = True
-        walk = low
-        while walk != EMPTY and low_depth[walk] > 0:
-            agent = orders[node, low_depth[walk] - 1]
-            cell = low_where[walk]
-            walk = low_parent[walk]
-            if occupied_next[cell] != EMPTY:
-                feasible = False  # two constrained agents on one cell
-                break
-            occupant = occupied_now[cell]
-            if occupant != EMPTY and occupant != agent and next_cells[occupant] == current[agent]:
-                feasible = False  # two constrained agents swapping
-                break
-            next_cells[agent] = cell
-            occupied_next[cell] = agent
-        if feasible:
-            feasible = pibt_step(
-                orders[node],
-                current,
-                next_cells,
-                occupied_now,
-                occupied_next,
-                neighbors,
-                degree,
-                goals,
-                distance,
-                candidates,
-                candidate_count,
-                candidate_next,
-                swap_partner,
-                keys,
-                stack,
-                rng,
-                swap,
-            )
-        # Every reservation PIBT leaves behind is some agent's next cell (a reservation is only
-        # overwritten together with its new holder's next cell), so this clears both tables.
-        for i in range(num_agents):
-            occupied_now[current[i]] = EMPTY
-            if next_cells[i] != EMPTY:
-                occupied_next[next_cells[i]] = EMPTY
-        if not feasible:
-            continue
-        counters[_CONFIGURATIONS] += 1
-
-        h = _hash_config(next_cells)
-        known, slot = _table_find(table, node_hash, configs, next_cells, h)
-        if known != EMPTY:
-            # A repeat: resume the search from the known node (Paper Algorithm 1, line 16).
-            successor = known
-        else:
-            if node_count == capacity:
-                configs = _grow_2d(configs)
-                priorities = _grow_2d(priorities)
-                orders = _grow_2d(orders)
-                parent = _grow_1d(parent)
-                node_hash = _grow_1d(node_hash)
-                queue_head = _grow_1d(queue_head)
-                queue_tail = _grow_1d(queue_tail)
-                capacity = configs.shape[0]
-            successor = node_count
-            node_count += 1
-            configs[successor] = next_cells
-            parent[successor] = node
-            node_hash[successor] = h
-            table[slot] = successor
-            # Dynamic priorities (PIBT): +1 per step away from the goal, back to the tie-break
-            # fraction once on it.
-            for i in range(num_agents):
-                previous = priorities[node, i]
-                if next_cells[i] == goals[i]:
-                    priorities[successor, i] = previous - math.floor(previous)
-                else:
-                    priorities[successor, i] = previous + 1.0
-            orders[successor] = np.argsort(-priorities[successor], kind="mergesort").astype(
-                np.int32
-            )
-            if low_count == low_capacity:
-                low_parent = _grow_1d(low_parent)
-                low_depth = _grow_1d(low_depth)
-                low_where = _grow_1d(low_where)
-                low_next = _grow_1d(low_next)
-                low_capacity = low_parent.shape[0]
-            root_low = low_count
-            low_count += 1
-            low_parent[root_low] = EMPTY
-            low_depth[root_low] = 0
-            low_where[root_low] = EMPTY
-            low_next[root_low] = EMPTY
-            queue_head[successor] = root_low
-            queue_tail[successor] = root_low
-            if 2 * node_count > table.shape[0]:
-                table = _rehash(table, node_hash, node_count)
-            if np.array_equal(next_cells, goals):
-                goal_node = successor
-                outcome = _FOUND
-        if open_size == open_stack.shape[0]:
-            open_stack = _grow_1d(open_stack)
-        open_stack[open_size] = successor
-        open_size += 1
-
-    counters[_ITERATIONS] = iterations
-    counters[_HIGH_LEVEL_NODES] = node_count
-    counters[_LOW_LEVEL_NODES] = low_count
-    if outcome != _FOUND:
-        return outcome, np.empty((0, num_agents), dtype=np.int32), counters
-    length = 0
-    walk = goal_node
-    while walk != EMPTY:
-        length += 1
-        walk = parent[walk]
-    path = np.empty((length, num_agents), dtype=np.int32)
-    walk = goal_node
-    for t in range(length - 1, -1, -1):
-        path[t] = configs[walk]
-        walk = parent[walk]
-    return outcome, path, counters
+# Empty guide table (no guide paths).
+_NO_GUIDE_KEYS = np.full(1, -1, dtype=np.int64)
+_NO_GUIDE_NEXT = np.full(1, -1, dtype=np.int32)
 
 
 def _as_int_points(value: Any, name: str, num_agents: int | None) -> np.ndarray:
@@ -430,13 +97,19 @@ def _as_int_points(value: Any, name: str, num_agents: int | None) -> np.ndarray:
 
 def _check_cells(grid: np.ndarray, points: np.ndarray, name: str) -> None:
     height, width = grid.shape
-    for agent, (row, col) in enumerate(points.tolist()):
-        if not (0 <= row < height and 0 <= col < width):
+    rows, cols = points[:, 0], points[:, 1]
+    inside = (rows >= 0) & (rows < height) & (cols >= 0) & (cols < width)
+    blocked = np.ones(len(points), dtype=bool)
+    blocked[inside] = grid[rows[inside], cols[inside]]
+    bad = np.flatnonzero(~inside | blocked)
+    if bad.size:
+        agent = int(bad[0])
+        row, col = int(rows[agent]), int(cols[agent])
+        if not inside[agent]:
             raise ValueError(
                 f"instance.{name}[{agent}] (row={row}, col={col}) is off the {height}x{width} map"
             )
-        if grid[row, col]:
-            raise ValueError(f"instance.{name}[{agent}] (row={row}, col={col}) is an obstacle")
+        raise ValueError(f"instance.{name}[{agent}] (row={row}, col={col}) is an obstacle")
     flat = points[:, 0] * width + points[:, 1]
     unique, counts = np.unique(flat, return_counts=True)
     if np.any(counts > 1):
@@ -447,30 +120,64 @@ def _check_cells(grid: np.ndarray, points: np.ndarray, name: str) -> None:
         )
 
 
-_compiled = False
+_warm = False
 
 
-def _warm_up() -> None:
-    """Compile (or load from numba's cache) the kernels on a two-cell map, so that the first
-    real call's time limit is spent searching rather than compiling."""
-    global _compiled
-    if _compiled:
-        return
-    grid = np.zeros((1, 2), dtype=bool)
-    neighbors, degree = _neighbor_table(grid)
-    distance = np.array([[1, 0]], dtype=np.int32)
-    _search(
-        neighbors,
-        degree,
-        distance,
-        np.array([0], dtype=np.int32),
-        np.array([1], dtype=np.int32),
-        seed_rng(0),
-        math.inf,
-        True,
-        1,
+def warmup() -> float:
+    """Compile LaCAM's numba kernels (or load them from numba's on-disk cache) now.
+
+    `plan` calls it on its first use in a process, before its clock starts, so that one call
+    takes longer than its ``time_limit`` (by seconds on a cold cache, a fraction of a second on
+    a warm one; ``stats["warmup_s"]``). Calling it once up front, e.g. before timing anything,
+    keeps every `plan` call within its limit. Returns the seconds it took (0 once warm).
+    """
+    global _warm
+    if _warm:
+        return 0.0
+    began = time.perf_counter()
+    # A 2x3 map where two agents must pass each other through the pocket: the search, every
+    # refinement step and the table growth paths all run.
+    grid = np.array([[False, False, False], [True, False, True]])
+    neighbors, degree = neighbor_table(grid)
+    starts = np.array([0, 2], dtype=np.int32)
+    goals = np.array([2, 0], dtype=np.int32)
+    distance, _ = distance_table(neighbors, degree, goals, math.inf)
+    keys, values, _, _ = guide_paths(
+        neighbors, degree, distance, starts, goals, 2, seed_rng(0), math.inf
     )
-    _compiled = True
+    _, configs, _ = search(
+        neighbors, degree, distance, starts, goals, keys, values,
+        seed_rng(0), math.inf, True, _NO_BUDGET, 1 << 20,
+    )
+    _refine(
+        configs, starts, goals, neighbors, degree, distance, seed_rng(0), math.inf, 2, 4, 16
+    )
+    _warm = True
+    return time.perf_counter() - began
+
+
+def _check_arguments(time_limit: Any, restart_iterations: Any, refine_patience: Any,
+                     neighborhood: Any) -> None:
+    if (
+        isinstance(time_limit, bool)
+        or not isinstance(time_limit, numbers.Real)
+        or not time_limit > 0
+    ):
+        raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
+    for name, value in (
+        ("restart_iterations", restart_iterations),
+        ("refine_patience", refine_patience),
+    ):
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1
+        ):
+            raise ValueError(f"{name} must be None or a positive integer, got {value!r}")
+    if (
+        isinstance(neighborhood, bool)
+        or not isinstance(neighborhood, numbers.Integral)
+        or neighborhood < 1
+    ):
+        raise ValueError(f"neighborhood must be a positive integer, got {neighborhood!r}")
 
 
 def plan(
@@ -479,42 +186,47 @@ def plan(
     time_limit: float,
     seed: int = 0,
     swap: bool = True,
+    guide: bool = True,
     restart_iterations: int | None = DEFAULT_RESTART_ITERATIONS,
+    refine: bool = True,
+    refine_patience: int | None = DEFAULT_REFINE_PATIENCE,
+    neighborhood: int = DEFAULT_NEIGHBORHOOD,
 ) -> tuple[np.ndarray | None, dict]:
-    """Solve ``instance`` with LaCAM (Okumura, AAAI 2023) using PIBT as configuration generator.
+    """Solve ``instance`` with LaCAM (Okumura, AAAI 2023) and refine the plan by LNS.
 
     ``instance`` needs ``grid`` (``bool[H, W]``, True = obstacle), ``starts`` and ``goals``
     (``int[A, 2]``, (row, col)). Returns ``(paths, stats)``: ``paths`` is ``int64[T+1, A, 2]``
     with ``paths[0]`` = starts and ``paths[-1]`` = goals, free of vertex and swap conflicts
-    (following and rotations occur), or None when the search timed out or proved that no
-    solution exists. ``stats`` holds ``iterations`` (constraint nodes expanded),
-    ``high_level_nodes`` (distinct configurations), ``configurations`` (successful PIBT calls),
-    ``low_level_nodes`` (summed over restarts), ``restarts``, ``runtime_s`` and, on failure,
-    ``reason`` ("timeout" or "no_solution").
+    (following and rotations occur), or None when the time ran out before a plan was found or
+    the search proved that none exists.
 
-    The plan is complete (None with "no_solution" only after one search exhausted the whole
-    reachable configuration space) but not optimal. ``swap`` enables PIBT's swap technique
-    (`cramp.experts.pibt`). ``restart_iterations`` (None: a single search) is the iteration
-    budget of the first search; an unfinished search restarts with a fresh seed and twice the
-    budget, which cuts the heavy tail of solve times (docs/lacam.md) while keeping completeness,
-    since budgets grow without bound. Deterministic for a given ``seed`` (budgets count
-    iterations, not seconds); ``time_limit`` (seconds, > 0) bounds the whole call and is checked
-    every few hundred iterations. Numba's one-off compilation happens before the clock starts.
+    ``time_limit`` (seconds, > 0) bounds the whole call, from checking the instance to
+    returning: the clock starts once the numba kernels are compiled (see `warmup`) and every
+    phase reads it at least every millisecond or so of work. ``swap`` enables PIBT's swap
+    technique, ``guide`` the guide paths. ``restart_iterations`` (None: one search) is the
+    iteration budget of the first search; an unfinished search restarts with a seed derived
+    from ``(seed, run)``, new guide paths and twice the budget. ``refine`` (default True)
+    improves the first plan found until the time limit, an optimal plan, or ``refine_patience``
+    refinement iterations in a row without improvement (None: refine until the limit);
+    ``neighborhood`` agents are replanned per iteration.
+
+    ``stats``: ``iterations`` (constraint nodes expanded), ``high_level_nodes`` (distinct
+    configurations), ``configurations`` (successful PIBT calls), ``low_level_nodes`` (all four
+    summed over restarts), ``restarts``, ``runtime_s`` (from the clock's start to the return,
+    every phase included), the phases' seconds ``tables_s``, ``guide_s``, ``search_s`` and
+    ``refine_s``, ``lower_bound`` (the sum of the agents' goal distances), ``guide_passes`` and
+    ``guide_collisions`` (of the first guide), with a plan ``initial_sum_of_costs`` (LaCAM's),
+    ``sum_of_costs`` (the plan returned), ``refine_iterations`` and ``refine_improvements``;
+    ``warmup_s`` when this call compiled the kernels, ``guide_skipped`` / ``refine_skipped``
+    ("memory") when a phase would have needed too much memory, and on failure ``reason``
+    ("timeout" or "no_solution"). The result is a function of ``seed`` alone when the search and
+    the refinement end before the deadline (budgets count iterations, not seconds).
     """
-    if (
-        isinstance(time_limit, bool)
-        or not isinstance(time_limit, numbers.Real)
-        or not time_limit > 0
-    ):
-        raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
-    if restart_iterations is not None and (
-        isinstance(restart_iterations, bool)
-        or not isinstance(restart_iterations, numbers.Integral)
-        or restart_iterations < 1
-    ):
-        raise ValueError(
-            f"restart_iterations must be None or a positive integer, got {restart_iterations!r}"
-        )
+    _check_arguments(time_limit, restart_iterations, refine_patience, neighborhood)
+    compile_s = warmup()
+    # The clock starts here: checking and converting the instance counts against the limit.
+    began = time.perf_counter()
+    deadline = began + float(time_limit)
     grid = np.asarray(instance.grid)
     if grid.ndim != 2 or grid.dtype != np.bool_:
         raise ValueError(
@@ -524,9 +236,6 @@ def plan(
     goals = _as_int_points(instance.goals, "goals", starts.shape[0])
     _check_cells(grid, starts, "starts")
     _check_cells(grid, goals, "goals")
-    _warm_up()
-
-    began = time.perf_counter()
     num_agents = starts.shape[0]
     height, width = grid.shape
     stats: dict[str, Any] = {
@@ -536,58 +245,115 @@ def plan(
         "low_level_nodes": 0,
         "restarts": 0,
     }
-    if num_agents == 0:
-        stats["runtime_s"] = time.perf_counter() - began
-        return np.zeros((1, 0, 2), dtype=np.int64), stats
+    if compile_s > 0:
+        stats["warmup_s"] = compile_s
 
-    distance = bfs_distance_maps(np.ascontiguousarray(grid), goals).reshape(num_agents, -1)
+    def finish(paths: np.ndarray | None, reason: str | None = None):
+        stats["runtime_s"] = time.perf_counter() - began
+        if reason is not None:
+            stats["reason"] = reason
+        return paths, stats
+
+    if num_agents == 0:
+        stats["lower_bound"] = stats["initial_sum_of_costs"] = stats["sum_of_costs"] = 0
+        return finish(np.zeros((1, 0, 2), dtype=np.int64))
+
+    neighbors, degree = neighbor_table(np.ascontiguousarray(grid))
     start_flat = (starts[:, 0] * width + starts[:, 1]).astype(np.int32)
     goal_flat = (goals[:, 0] * width + goals[:, 1]).astype(np.int32)
-    if np.any(distance[np.arange(num_agents), start_flat] == UNREACHABLE):
-        # An agent's goal lies in another connected component: no configuration search needed.
-        stats["runtime_s"] = time.perf_counter() - began
-        stats["reason"] = "no_solution"
-        return None, stats
-    neighbors, degree = _neighbor_table(np.ascontiguousarray(grid))
-    deadline = began + float(time_limit)
+    distance, complete = distance_table(neighbors, degree, goal_flat, deadline)
+    stats["tables_s"] = time.perf_counter() - began
+    if complete < num_agents:
+        return finish(None, "timeout")
+    start_distance = distance[np.arange(num_agents), start_flat]
+    if np.any(start_distance >= neighbors.shape[0]):
+        # An agent's goal lies in another connected component: no search needed.
+        return finish(None, "no_solution")
+    stats["lower_bound"] = int(start_distance.sum())
+
+    guide_keys, guide_next = _NO_GUIDE_KEYS, _NO_GUIDE_NEXT
+    layers = int(start_distance.max()) + _GUIDE_MARGIN + 1
+    use_guide = guide and layers * (8 * neighbors.shape[0] + 8 * num_agents) <= _GUIDE_MEMORY
+    if guide and not use_guide:
+        stats["guide_skipped"] = "memory"
+    stats["guide_s"] = 0.0
+    guide_cost = 0.0
+    search_began = time.perf_counter()
+    max_nodes = max(1024, _SEARCH_MEMORY // (12 * num_agents + 40))
     budget = _NO_BUDGET if restart_iterations is None else int(restart_iterations)
     run = 0
     while True:
         # Run 0 uses the caller's seed itself; restarts derive theirs from (seed, run).
-        run_seed = (
-            seed
-            if run == 0
-            else int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, run]).generate_state(1)[0])
+        run_seed = seed if run == 0 else _derived_seed(seed, run)
+        left = deadline - time.perf_counter()
+        # Fresh guide paths for every run, while they are cheap next to the time left (the
+        # first run may spend half of it, as lacam3 does): which paths let PIBT through a
+        # crowded map is largely luck, so restarts also redraw the guide.
+        if use_guide and (run == 0 or guide_cost < left / 8):
+            guide_began = time.perf_counter()
+            guide_keys, guide_next, passes, collisions = guide_paths(
+                neighbors, degree, distance, start_flat, goal_flat, _GUIDE_MARGIN,
+                seed_rng(_derived_seed(seed, -2 - run)),
+                guide_began + (left / 2 if run == 0 else left / 4),
+            )
+            guide_cost = time.perf_counter() - guide_began
+            stats["guide_s"] += guide_cost
+            if run == 0:
+                stats["guide_passes"] = int(passes)
+                stats["guide_collisions"] = int(collisions)
+        outcome, configs, counters = search(
+            neighbors, degree, distance, start_flat, goal_flat, guide_keys, guide_next,
+            seed_rng(run_seed), deadline, bool(swap), budget, max_nodes,
         )
-        outcome, configs, counters = _search(
-            neighbors,
-            degree,
-            distance,
-            start_flat,
-            goal_flat,
-            seed_rng(run_seed),
-            deadline,
-            bool(swap),
-            budget,
-        )
-        stats["iterations"] += int(counters[_ITERATIONS])
-        stats["high_level_nodes"] += int(counters[_HIGH_LEVEL_NODES])
-        stats["configurations"] += int(counters[_CONFIGURATIONS])
-        stats["low_level_nodes"] += int(counters[_LOW_LEVEL_NODES])
-        if outcome != _OUT_OF_BUDGET:
+        stats["iterations"] += int(counters[0])
+        stats["high_level_nodes"] += int(counters[1])
+        stats["configurations"] += int(counters[2])
+        stats["low_level_nodes"] += int(counters[3])
+        if outcome not in (OUT_OF_BUDGET, OUT_OF_MEMORY):
             break
         if time.perf_counter() > deadline:
-            # A restart would begin a fresh search past the caller's limit.
-            outcome = _TIMEOUT
-            break
+            break  # a restart would begin past the caller's limit
         run += 1
         budget = min(2 * budget, _NO_BUDGET)
     stats["restarts"] = run
-    stats["runtime_s"] = time.perf_counter() - began
-    if outcome != _FOUND:
-        stats["reason"] = "timeout" if outcome == _TIMEOUT else "no_solution"
-        return None, stats
+    stats["search_s"] = time.perf_counter() - search_began - stats["guide_s"]
+    if outcome != FOUND:
+        return finish(None, "no_solution" if outcome == NO_SOLUTION else "timeout")
+
+    initial = _sum_of_costs(configs, goal_flat)
+    stats["initial_sum_of_costs"] = initial
+    stats["refine_iterations"] = 0
+    stats["refine_improvements"] = 0
+    refine_began = time.perf_counter()
+    horizon = configs.shape[0]
+    space_time_bytes = neighbors.shape[0] * (2 * horizon + 40) * 20
+    if refine and initial > stats["lower_bound"] and space_time_bytes <= _REFINE_MEMORY:
+        configs, counters = _refine(
+            configs, start_flat, goal_flat, neighbors, degree, distance,
+            seed_rng(_derived_seed(seed, -1)), deadline, int(neighborhood),
+            _NO_BUDGET if refine_patience is None else int(refine_patience), _NO_BUDGET,
+        )
+        stats["refine_iterations"] = int(counters[0])
+        stats["refine_improvements"] = int(counters[1])
+    elif refine and space_time_bytes > _REFINE_MEMORY:
+        stats["refine_skipped"] = "memory"
+    stats["refine_s"] = time.perf_counter() - refine_began
+    stats["sum_of_costs"] = _sum_of_costs(configs, goal_flat)
     paths = np.empty((configs.shape[0], num_agents, 2), dtype=np.int64)
     paths[:, :, 0] = configs // width
     paths[:, :, 1] = configs % width
-    return paths, stats
+    return finish(paths)
+
+
+def _derived_seed(seed: int, run: int) -> int:
+    return int(
+        np.random.SeedSequence([int(seed) & 0xFFFFFFFF, run & 0xFFFFFFFF]).generate_state(1)[0]
+    )
+
+
+def _sum_of_costs(configs: np.ndarray, goals: np.ndarray) -> int:
+    """Sum of arrival times (`cramp.experts.solution`) of a plan of flat cells."""
+    off_goal = configs != goals[None, :]
+    # An agent's arrival is one past the last step it is off its goal (0 if never off it).
+    last_off = off_goal.shape[0] - np.argmax(off_goal[::-1], axis=0)
+    return int(np.where(off_goal.any(axis=0), last_off, 0).sum())
