@@ -11,6 +11,7 @@ SUITES = {
     "train": "cramp.bench.train",
     "shield": "cramp.bench.shield",
     "crowd": "cramp.bench.crowd",
+    "policy": "cramp.bench.policy",
 }
 
 

@@ -26,6 +26,7 @@ from cramp.evaluation.metrics import EpisodeRecord, episode_metrics, make_record
 from cramp.evaluation.protocol import InstanceSet
 from cramp.policy.decoding import Execution
 from cramp.policy.rollout import Policy, episode_env, run_episodes
+from cramp.policy.threads import torch_threads
 
 __all__ = [
     "BASELINE_POLICIES",
@@ -99,8 +100,6 @@ class PolicyProvider:
     build: Callable[[int], tuple[Policy, Transform | None]]
     env_config: EnvConfig | None = None
     execution: Execution | None = None
-
-
 
 
 def baseline_provider(name: str, seed: int = 0) -> PolicyProvider:
@@ -177,21 +176,27 @@ def run_policy_on_set(
     *,
     device: str | torch.device = "cpu",
     progress: Callable[[int], None] | None = None,
+    threads: int | None = None,
 ) -> list[EpisodeRecord]:
-    """`run_policy` on every instance of ``instance_set`` under its protocol, as records."""
-    policy, transform = provider.build(instance_set.num_agents)
-    execution = provider.execution
-    results = run_policy(
-        policy,
-        instance_set.instances,
-        instance_set.collision_system,
-        instance_set.max_steps,
-        transform=transform,
-        env_config=provider.env_config,
-        device=device,
-        progress=progress,
-        shield=execution is not None and execution.shielded,
-    )
+    """`run_policy` on every instance of ``instance_set`` under its protocol, as records.
+
+    ``threads``: torch threads while the set plays (default 1, or ``CRAMP_TORCH_THREADS``;
+    :mod:`cramp.policy.threads`), restored afterwards. A checkpoint's acting policy runs as
+    the fast plain-tensor module (`cramp.policy.fast`), with the same actions."""
+    with torch_threads(threads):
+        policy, transform = provider.build(instance_set.num_agents)
+        execution = provider.execution
+        results = run_policy(
+            policy,
+            instance_set.instances,
+            instance_set.collision_system,
+            instance_set.max_steps,
+            transform=transform,
+            env_config=provider.env_config,
+            device=device,
+            progress=progress,
+            shield=execution is not None and execution.shielded,
+        )
     return [
         make_record(instance_set, index, provider.name, result)
         for index, result in enumerate(results)

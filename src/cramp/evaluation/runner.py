@@ -19,7 +19,9 @@ Files under the output folder:
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +33,7 @@ from cramp.evaluation import plots, tables
 from cramp.evaluation.checkpoint_policy import load_checkpoint_provider
 from cramp.evaluation.config import PLANNERS, EvaluationConfig
 from cramp.evaluation.metrics import EpisodeRecord, aggregate
-from cramp.evaluation.planners import SEARCH_PLANNERS, planner_pool, run_planner_on_set
+from cramp.evaluation.planners import SEARCH_PLANNERS, run_planner_on_set
 from cramp.evaluation.policies import (
     BASELINE_POLICIES,
     PolicyProvider,
@@ -41,8 +43,11 @@ from cramp.evaluation.policies import (
 from cramp.evaluation.protocol import InstanceSet, build_suite
 from cramp.evaluation.rendering import Episode, render_gif, render_svg
 from cramp.policy import Execution, resolve_checkpoint
+from cramp.policy.threads import THREADS_ENV, inference_threads, torch_threads
 
-__all__ = ["PLANNERS", "EvaluationConfig", "EvaluationResult", "evaluate", "write_outputs"]
+__all__ = [
+    "PLANNERS", "EvaluationConfig", "EvaluationResult", "evaluate", "worker_pool", "write_outputs",
+]
 
 
 
@@ -74,10 +79,41 @@ def _provider(
     return None
 
 
-def evaluate(config: EvaluationConfig) -> EvaluationResult:
+def _init_worker(threads: int) -> None:
+    """Start of a planner worker process: its torch / OpenMP / MKL thread counts, set in the
+    environment before anything imports torch (which reads them then), and on torch itself
+    if something already imported it."""
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", THREADS_ENV):
+        os.environ[name] = str(threads)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
+
+
+def worker_pool(workers: int, threads: int) -> Any:
+    """`cramp.evaluation.planners.planner_pool` whose workers run ``threads`` torch / OpenMP
+    threads each (`_init_worker`); None for one worker (the planners then run here)."""
+    if isinstance(workers, bool) or int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if workers == 1:
+        return None
+    # spawn: the parent may hold torch/numba threads, which fork would copy in a broken state.
+    return multiprocessing.get_context("spawn").Pool(
+        processes=int(workers), initializer=_init_worker, initargs=(int(threads),)
+    )
+
+
+def evaluate(config: EvaluationConfig, *, threads: int | None = None) -> EvaluationResult:
     """Build the suite and run every planner on every set (policies batched over the set,
-    centralised planners in ``workers`` processes)."""
+    centralised planners in ``workers`` processes).
+
+    ``threads``: torch threads of the policy episodes here and of each worker process
+    (default 1, or ``CRAMP_TORCH_THREADS``; :mod:`cramp.policy.threads`); the caller's count
+    is restored afterwards."""
     problems = config.problems()
+    try:
+        threads = inference_threads(threads)
+    except ValueError as err:
+        problems = [*problems, str(err)]
     if problems:
         raise ValueError("invalid evaluation config:\n  - " + "\n  - ".join(problems))
     checkpoint = None
@@ -96,9 +132,10 @@ def evaluate(config: EvaluationConfig) -> EvaluationResult:
     records: list[EpisodeRecord] = []
     wall: dict[tuple[str, str], float] = {}
     uses_pool = any(name in SEARCH_PLANNERS for name in config.planners)
-    pool = planner_pool(config.workers) if uses_pool else None
+    pool = worker_pool(config.workers, threads) if uses_pool else None
     try:
-        _run_sets(config, sets, providers, pool, records, wall)
+        with torch_threads(threads):
+            _run_sets(config, sets, providers, pool, records, wall)
     finally:
         if pool is not None:
             pool.terminate()

@@ -16,8 +16,10 @@ never ``cramp.training``::
 
 Modules: `checkpoint` (the file format's read side), `stored` (the env rules and model sizes a
 file stores), `loading` (resolving and loading files), `pretrained` (the shipped default),
-`decoding` (`Execution`, `ActionDecoder`), `rollout` (episodes, the shield hook) and `planner`
-(``planner="policy"``).
+`decoding` (`Execution`, `ActionDecoder`), `fast` (the acting policy as one plain-tensor module
+with identical outputs, which episodes use), `threads` (the torch thread count of inference: one
+unless ``CRAMP_TORCH_THREADS`` says otherwise), `rollout` (episodes, the shield hook) and
+`planner` (``planner="policy"``).
 """
 
 from cramp.policy.checkpoint import CheckpointError
@@ -30,6 +32,7 @@ from cramp.policy.decoding import (
     Execution,
     acting_policy,
 )
+from cramp.policy.fast import FastActingPolicy, fast_policy
 from cramp.policy.loading import load_policy, resolve_checkpoint
 from cramp.policy.planner import EXECUTION_OPTIONS, check_options, solve_with_policy
 from cramp.policy.pretrained import default_policy_path, describe_default_policy
@@ -44,6 +47,7 @@ from cramp.policy.rollout import (
     shield_for,
 )
 from cramp.policy.stored import StoredPolicyConfig, stored_policy_config
+from cramp.policy.threads import inference_threads, torch_threads
 
 __all__ = [
     "ACTION_ORDER",
@@ -55,6 +59,7 @@ __all__ = [
     "CheckpointError",
     "EpisodeResults",
     "Execution",
+    "FastActingPolicy",
     "Policy",
     "StoredPolicyConfig",
     "act",
@@ -64,11 +69,14 @@ __all__ = [
     "default_policy_path",
     "describe_default_policy",
     "episode_env",
+    "fast_policy",
     "greedy_episodes",
+    "inference_threads",
     "load_policy",
     "resolve_checkpoint",
     "run_episodes",
     "shield_for",
     "solve_with_policy",
     "stored_policy_config",
+    "torch_threads",
 ]

@@ -143,16 +143,23 @@ class ActionDecoder(nn.Module):
         free = ~torch.stack(blocked, dim=-1)
         return torch.cat([torch.ones_like(free[..., :1]), free], dim=-1)
 
-    def forward(
-        self, logits: torch.Tensor, action_mask: torch.Tensor, observation: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        allowed = self.allowed(action_mask, observation)
+    def score(self, logits: torch.Tensor) -> torch.Tensor:
+        """float32 ``[*B, A, 5]``: what the ranking sorts, best first: the logits (greedy), or
+        ``logits / temperature`` plus Gumbel noise from the decoder's generator (sample; one
+        draw per call, so the same seed and calls give the same scores)."""
         score = logits.to(torch.float32)
         if self.execution.decode == "sample":
             uniform = torch.rand(score.shape, generator=self.generator).to(score.device)
             tiny = torch.finfo(torch.float32).tiny
             gumbel = -torch.log(-torch.log(uniform.clamp(tiny, 1.0 - 1e-7)))
             score = score / float(self.execution.temperature) + gumbel
+        return score
+
+    def forward(
+        self, logits: torch.Tensor, action_mask: torch.Tensor, observation: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        allowed = self.allowed(action_mask, observation)
+        score = self.score(logits)
         # Best score first (stable: ties keep the lower action index, as argmax does), then
         # allowed actions before masked ones, each group still in score order.
         order = torch.sort(score, dim=-1, descending=True, stable=True).indices
@@ -164,16 +171,21 @@ class ActionDecoder(nn.Module):
 def acting_policy(modules: CrampModules, execution: Execution, fov: int) -> TensorDictSequential:
     """The network's trunk and logits head followed by an `ActionDecoder`: a TensorDict module
     writing ``("agents", "action")``, ``("agents", "action_order")`` and the next recurrent
-    state (nothing else is kept)."""
+    state (nothing else is kept). The episodes of the inference entry points run it as one
+    plain-tensor module with identical outputs (:func:`cramp.policy.fast.fast_policy`, which
+    `cramp.policy.rollout.run_episodes` applies)."""
     decoder = TensorDictModule(
         ActionDecoder(execution, fov),
         in_keys=[keys.LOGITS, keys.ACTION_MASK, keys.OBSERVATION],
         out_keys=[keys.ACTION, ACTION_ORDER],
     )
     next_state = [("next", *keys.STATE_H), ("next", *keys.STATE_C)]
-    return TensorDictSequential(
+    policy = TensorDictSequential(
         modules.trunk,
         modules.logits_head,
         decoder,
         selected_out_keys=[keys.ACTION, ACTION_ORDER, *next_state],
     )
+    # What `cramp.policy.fast.fast_policy` needs to run the same policy as one module.
+    policy.cramp_acting = (modules, decoder.module)
+    return policy

@@ -21,6 +21,7 @@ from cramp.models import policy_transforms
 from cramp.policy.decoding import Execution, acting_policy
 from cramp.policy.loading import load_policy, resolve_checkpoint
 from cramp.policy.rollout import episode_env, run_episodes
+from cramp.policy.threads import inference_threads, torch_threads
 
 __all__ = [
     "EXECUTION_OPTIONS",
@@ -60,6 +61,10 @@ def check_options(
     problems = _check_protocol(collision_system, max_steps)
     chosen = Execution(**execution)
     problems += chosen.problems()
+    try:
+        inference_threads()  # a bad CRAMP_TORCH_THREADS is named before anything runs
+    except ValueError as err:
+        problems.append(str(err))
     if problems:
         raise ValueError("; ".join(problems))
     return chosen
@@ -77,6 +82,7 @@ def solve_with_policy(
     mask: str = "valid",
     shield: str = "none",
     seed: int = 0,
+    threads: int | None = None,
 ) -> Solution:
     """Run the checkpoint's policy on ``instance`` for at most ``max_steps`` steps.
 
@@ -86,25 +92,32 @@ def solve_with_policy(
     executed positions ``[T+1, A, 2]`` up to that step (or ``max_steps``). ``time_limit`` is
     accepted for symmetry with the search planners and ignored (the episode length bounds the
     work). ``info`` carries the collision counts by type, the executed moves and the execution.
+
+    ``threads``: torch intra-op threads while the episode runs (default 1, or
+    ``CRAMP_TORCH_THREADS``; :mod:`cramp.policy.threads`); the caller's count is restored
+    afterwards. The network runs as one plain-tensor module with the TensorDict modules'
+    exact outputs (:mod:`cramp.policy.fast`).
     """
     execution = check_options(
         collision_system=collision_system, max_steps=max_steps, decode=decode,
         temperature=temperature, mask=mask, shield=shield, seed=seed,
     )
+    inference_threads(threads)
     start = time.perf_counter()
-    resolved = resolve_checkpoint(checkpoint)
-    num_agents = int(instance.num_agents)
-    stored, modules = load_policy(resolved, num_agents)
-    env = episode_env(
-        [instance], stored.env, collision_system, max_steps,
-        transform=policy_transforms(stored.model, num_agents),
-    )
-    with torch.random.fork_rng(devices=[]):
-        result = run_episodes(
-            env, acting_policy(modules, execution, stored.env.fov), max_steps,
-            shield=execution.shielded,
+    with torch_threads(threads):
+        resolved = resolve_checkpoint(checkpoint)
+        num_agents = int(instance.num_agents)
+        stored, modules = load_policy(resolved, num_agents)
+        env = episode_env(
+            [instance], stored.env, collision_system, max_steps,
+            transform=policy_transforms(stored.model, num_agents),
         )
-    env.close()
+        with torch.random.fork_rng(devices=[]):
+            result = run_episodes(
+                env, acting_policy(modules, execution, stored.env.fov), max_steps,
+                shield=execution.shielded,
+            )
+        env.close()
     steps = int(result.steps[0])
     collisions = result.collisions[0]
     return Solution.from_paths(

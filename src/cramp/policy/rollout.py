@@ -26,6 +26,7 @@ from torchrl.envs import EnvBase, ExplorationType, Transform, TransformedEnv, se
 from cramp.envs import EnvConfig, make_env
 from cramp.experts.shield import PIBTShield
 from cramp.policy.decoding import ACTION_ORDER
+from cramp.policy.fast import fast_policy
 
 __all__ = [
     "EpisodeResults",
@@ -105,6 +106,10 @@ def act_on_live(policy: Policy, td: TensorDictBase, live: np.ndarray) -> TensorD
     finished env until the last one ends. The network treats envs independently (per-agent
     encoder and LSTM, graph edges only inside an env), so the live envs' outputs are unchanged.
     """
+    live_step = getattr(policy, "act_on_live", None)
+    if live_step is not None:
+        # The fast acting module (cramp.policy.fast) subsets only the tensors it reads.
+        return live_step(td, live)
     if live.all() or not isinstance(policy, TensorDictModuleBase):
         # Plain callables (baselines, scripted test policies) keep the documented contract:
         # they are called with the whole batch and return int64[B, A].
@@ -193,7 +198,11 @@ def run_episodes(
     passed; with ``shield`` the CS-PIBT shield (`shield_for`) makes each joint action
     collision-free first;
     ``on_step`` is called after every joint step. Exploration is ``DETERMINISTIC``: a policy
-    samples only if its decoding does (:class:`cramp.policy.decoding.ActionDecoder`)."""
+    samples only if its decoding does (:class:`cramp.policy.decoding.ActionDecoder`).
+
+    A policy made by :func:`cramp.policy.acting_policy` runs as the equivalent plain-tensor
+    module (:func:`cramp.policy.fast.fast_policy`: same actions, a fraction of the time)."""
+    policy = fast_policy(policy)
     num_envs = env.batch_size[0]
     td = env.reset()
     guard = shield_for(env) if shield else None
