@@ -206,3 +206,36 @@ def test_skipping_torchrl_post_step_pass_changes_nothing():
             other = b.get(key)
             assert value.dtype == other.dtype and value.shape == other.shape, key
             assert torch.equal(value, other), key
+
+
+def test_lean_step_equals_envbase_step():
+    """`CrampEnv.step` skips `EnvBase.step`'s generic work for plain calls; the data of a plain
+    ``step_mdp(env.step(td))`` loop is the same as through `EnvBase.step`, and calls with a
+    preset ``"next"`` or partial steps still take `EnvBase.step`'s path."""
+    from torchrl.envs import EnvBase
+    from torchrl.envs.utils import step_mdp
+
+    def rollout(step):
+        env = make_env(num_envs=3, num_agents=10, size=9, density=0.2, seed=6, max_steps=4,
+                       collision_system="soft", blocking="all")
+        generator = torch.Generator().manual_seed(1)
+        td = env.reset()
+        kept = []
+        for t in range(10):
+            td.set(("agents", "action"), torch.randint(0, 5, (3, 10), generator=generator))
+            if t == 7:  # a preset "next" entry the env does not write is kept
+                td.set(("next", "note"), torch.full((3, 1), 0.5))
+            data = step(env, td)
+            kept.append(data.clone())
+            td = step_mdp(data)
+        return kept
+
+    fast = rollout(lambda env, td: env.step(td))
+    generic = rollout(lambda env, td: EnvBase.step(env, td))
+    for t, (a, b) in enumerate(zip(fast, generic, strict=True)):
+        assert set(a.keys(True, True)) == set(b.keys(True, True)), t
+        for key, value in a.items(True, True):
+            other = b.get(key)
+            assert value.dtype == other.dtype and value.shape == other.shape, (t, key)
+            assert torch.equal(value, other), (t, key)
+    assert torch.equal(fast[7]["next", "note"], torch.full((3, 1), 0.5))

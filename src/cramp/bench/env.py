@@ -5,7 +5,10 @@ all with uniformly random actions and, by default, one thread:
 
 * ``kernel``: ``cramp.envs.rules.resolve_moves`` alone, the collision systems of Paper III-A/B.
 * ``env``: the full TorchRL env from ``cramp.envs.make_env`` (observations, masks, rewards,
-  blocking labels, neighbour graph; automatic resets at ``--max-steps`` included).
+  blocking labels, neighbour graph), driven by ``--loop``: ``maybe_reset`` (default;
+  ``env.step_and_maybe_reset``, automatic resets at ``--max-steps`` included) and/or
+  ``step_mdp`` (the plain user loop ``td = step_mdp(env.step(td))`` with TorchRL's free
+  ``step_mdp``, no resets).
 * ``pogema`` (with ``--pogema``): POGEMA 1.4 with ``on_target='nothing'`` and ``obs_radius=5``
   on the same size, density, agent count and collision system, timed in a subprocess of its
   throw-away venv (``tests/pogema_parity/make_venv.sh``; never a cramp dependency). POGEMA is one
@@ -14,6 +17,10 @@ all with uniformly random actions and, by default, one thread:
 Each figure is the best of ``--repeats`` timed runs after a warm-up, because the machines this
 runs on are shared and interference only ever slows a run down; the ``cpu/wall`` column shows how
 much of the wall time the process actually got (well below 1.0 means another job interfered).
+
+``--cases 20x8 80x1024x4 ...`` times chosen (map side x agents [x envs]) pairs instead of the
+product of ``--sizes`` x ``--agents`` x ``--num-envs``; with several ``--blocking`` modes a second
+table gives each mode's rate relative to ``off`` (the cost of the blocking labels).
 """
 
 from __future__ import annotations
@@ -74,6 +81,11 @@ json.dump(results, sys.stdout)
 """
 
 
+LOOPS = ("maybe_reset", "step_mdp")
+"""How the env is driven: ``env.step_and_maybe_reset`` (auto-resets) or the plain user loop
+``td = step_mdp(env.step(td))``."""
+
+
 @dataclass(frozen=True)
 class Config:
     size: int
@@ -82,6 +94,7 @@ class Config:
     envs: int
     system: str
     blocking: str | None = None  # EnvConfig.blocking for the full env; None = its default
+    loop: str = "maybe_reset"
 
 
 @dataclass
@@ -180,12 +193,21 @@ def time_env(config: Config, steps: int, warmup: int, repeats: int, seed: int,
     generator = torch.Generator().manual_seed(seed)
     actions = torch.randint(0, 5, (steps, config.envs, config.agents), generator=generator)
     state = {"td": env.reset()}
+    if config.loop not in LOOPS:
+        raise ValueError(f"loop must be one of {LOOPS}, got {config.loop!r}")
 
     def run(num_steps: int = steps) -> int:
         td = state["td"]
-        for t in range(num_steps):
-            td.set(("agents", "action"), actions[t])
-            _, td = env.step_and_maybe_reset(td)
+        if config.loop == "step_mdp":
+            from torchrl.envs.utils import step_mdp
+
+            for t in range(num_steps):
+                td.set(("agents", "action"), actions[t])
+                td = step_mdp(env.step(td))
+        else:
+            for t in range(num_steps):
+                td.set(("agents", "action"), actions[t])
+                _, td = env.step_and_maybe_reset(td)
         state["td"] = td
         return num_steps * config.envs * config.agents
 
@@ -241,7 +263,7 @@ def _rate(timing: Timing | None) -> str:
 
 
 def format_table(rows: Sequence[Row], threads: int, clock: str) -> str:
-    header = ("| map | density | agents | envs | system | blocking | kernel agent-steps/s | "
+    header = ("| map | density | agents | envs | system | blocking | loop | kernel agent-steps/s | "
               "env agent-steps/s | POGEMA agent-steps/s | env / POGEMA | kernel / POGEMA | "
               "cpu/wall (kernel, env, POGEMA) |")
     lines = [header, "|" + "---|" * (header.count("|") - 1)]
@@ -260,12 +282,44 @@ def format_table(rows: Sequence[Row], threads: int, clock: str) -> str:
         cpu = ", ".join("–" if t is None else f"{t.cpu_over_wall:.2f}"
                         for t in (row.kernel, row.env, row.pogema))
         lines.append(f"| {c.size}x{c.size} | {c.density:g} | {c.agents} | {c.envs} | {c.system} "
-                     f"| {c.blocking or 'default'} | {_rate(row.kernel)} | {env_rate} "
+                     f"| {c.blocking or 'default'} | {c.loop} | {_rate(row.kernel)} | {env_rate} "
                      f"| {pogema_rate} | {ratios[0]} | {ratios[1]} | {cpu} |")
     lines.append("")
     lines.append(f"threads: {threads}; clock: {clock} time; figures are the best of the timed "
                  "repeats; POGEMA: one env, on_target='nothing', obs_radius=5.")
+    labels = format_label_cost(rows)
+    if labels:
+        lines += ["", labels]
     return "\n".join(lines)
+
+
+def format_label_cost(rows: Sequence[Row]) -> str:
+    """Each blocking mode's env rate next to the same configuration with ``blocking="off"``
+    (empty when no row has labels off)."""
+    off = {_env_key(row.config): row.env for row in rows
+           if row.config.blocking == "off" and row.env is not None}
+    lines = []
+    for row in rows:
+        c = row.config
+        base = off.get(_env_key(c))
+        if c.blocking == "off" or base is None or row.env is None:
+            continue
+        slowdown = base.agent_steps_per_s / row.env.agent_steps_per_s
+        vs_pogema = ("–" if row.pogema is None else
+                     f"{row.env.agent_steps_per_s / row.pogema.agent_steps_per_s:.1f}x")
+        lines.append(f"| {c.size}x{c.size} | {c.agents} | {c.envs} | {c.system} | {c.loop} "
+                     f"| {c.blocking or 'default'} | {_rate(row.env)} | {_rate(base)} "
+                     f"| {slowdown:.2f}x | {vs_pogema} |")
+    if not lines:
+        return ""
+    header = ("| map | agents | envs | system | loop | blocking | env agent-steps/s | "
+              "env with blocking off | off / this (label cost) | this / POGEMA |")
+    return "\n".join([header, "|" + "---|" * (header.count("|") - 1), *lines])
+
+
+def _env_key(config: Config) -> tuple:
+    """A configuration without its blocking mode (rows that differ only in the labels)."""
+    return (config.size, config.density, config.agents, config.envs, config.system, config.loop)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -287,6 +341,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--blocking", nargs="+", default=[None], metavar="MODE",
                         help="EnvConfig.blocking modes for the full env (all, on_goal, off); "
                              "default: make_env's default")
+    parser.add_argument("--loop", nargs="+", choices=LOOPS, default=["maybe_reset"],
+                        help="how the env is driven: step_and_maybe_reset, or the plain "
+                             "td = step_mdp(env.step(td)) loop")
+    parser.add_argument("--cases", nargs="+", default=None, metavar="SIZExAGENTS[xENVS]",
+                        help="time these (map side, agents[, envs]) pairs instead of the "
+                             "product of --sizes, --agents and --num-envs, e.g. 20x8 80x1024x4")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--clock", choices=["wall", "cpu"], default="wall",
                         help="divide by wall time, or by process CPU time (a shared machine's "
@@ -310,7 +370,27 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
     if args.clock == "cpu" and args.threads != 1:
         parser.error("--clock cpu measures one thread's rate; use it with --threads 1")
+    if args.cases is not None:
+        try:
+            args.cases = [parse_case(text, args.num_envs) for text in args.cases]
+        except ValueError as exc:
+            parser.error(str(exc))
     return args
+
+
+def parse_case(text: str, default_envs: Sequence[int]) -> list[tuple[int, int, int]]:
+    """``"80x1024"`` -> ``[(80, 1024, B) for B in default_envs]``; ``"80x1024x4"`` ->
+    ``[(80, 1024, 4)]``."""
+    parts = text.lower().split("x")
+    try:
+        values = [int(part) for part in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3) or min(values) < 1:
+        raise ValueError(f"--cases entries are SIZExAGENTS or SIZExAGENTSxENVS (positive "
+                         f"integers), got {text!r}")
+    envs = [values[2]] if len(values) == 3 else list(default_envs)
+    return [(values[0], values[1], b) for b in envs]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -318,8 +398,13 @@ def main(argv: list[str] | None = None) -> int:
     set_threads(args.threads)
     systems = list(COLLISION_SYSTEMS) if args.collision_system == "both" else [
         args.collision_system]
-    configs = [Config(*values) for values in itertools.product(
-        args.sizes, args.densities, args.agents, args.num_envs, systems, args.blocking)]
+    if args.cases is None:
+        shapes = list(itertools.product(args.sizes, args.agents, args.num_envs))
+    else:
+        shapes = [shape for case in args.cases for shape in case]
+    configs = [Config(size, density, agents, envs, system, blocking, loop)
+               for (size, agents, envs), density, system, blocking, loop in itertools.product(
+                   shapes, args.densities, systems, args.blocking, args.loop)]
     rows = []
     skipped: list[str] = []
     failed: set[Config] = set()

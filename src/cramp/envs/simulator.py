@@ -18,7 +18,7 @@ import numba
 import numpy as np
 
 from cramp.envs import rules
-from cramp.envs.blocking import blocking_labels
+from cramp.envs.blocking import BlockingCache, blocking_labels
 from cramp.envs.config import REWARD_TERMS, EnvConfig
 from cramp.envs.crowd import crowd_density, crowd_zeta, window_free_cells
 from cramp.envs.observe import crowd_window_fits, heuristic_table, observe_agents, wall_windows
@@ -192,6 +192,9 @@ class GridWorld:
             [getattr(reward, f"{name}_enabled") for name in REWARD_TERMS], dtype=np.bool_
         )
         self.crowd_free: np.ndarray | None = None
+        # Goal-distance maps and last views of the blocking labeller (`blocking.BlockingCache`;
+        # it notices new maps and goals itself, so an env that replays its instance keeps them).
+        self._blocking_cache: BlockingCache | None = None
         self.seed(seed)
 
     # -- seeding -------------------------------------------------------------------------------
@@ -418,9 +421,14 @@ class GridWorld:
             egos = on_goal
         if envs is not None:
             egos = egos & envs[:, None]
+        cache = self._blocking_cache
+        if cache is None or cache.shape[2:] != self.obstacles.shape[1:]:
+            cache = self._blocking_cache = BlockingCache(
+                self.num_envs, self.num_agents, *self.obstacles.shape[1:]
+            )
         labels = blocking_labels(
             self.obstacles, self.heights, self.widths, self.positions, self.goals,
-            self.occupancy, self.margin, config.fov, config.blocking_threshold, egos,
+            self.occupancy, self.margin, config.fov, config.blocking_threshold, egos, cache,
         )
         if envs is not None:
             labels = np.where(envs[:, None], labels, self.blocking)

@@ -115,38 +115,42 @@ class CrampEnv(EnvBase):
         """
         b, a = self.world.num_envs, self.num_agents
         device = self.device
-        on_cpu = device is None or device.type == "cpu"
-
-        def tensor(array: np.ndarray, *shape: int) -> torch.Tensor:
-            # The simulator hands out fresh arrays, so sharing their memory is safe.
-            value = torch.from_numpy(array if not shape else array.reshape(shape))
-            return value if on_cpu else value.to(device)
-
+        from_numpy = torch.from_numpy
         agents_batch = torch.Size([b, a])
-        group: dict[str, Any] = {name: tensor(out[name]) for name in _PER_AGENT_ARRAYS}
+        # The simulator hands out fresh arrays, so the tensors share their memory safely.
+        group: dict[str, Any] = {name: from_numpy(out[name]) for name in _PER_AGENT_ARRAYS}
         for name in _PER_AGENT_SCALARS:
-            group[name] = tensor(out[name], b, a, 1)
+            group[name] = from_numpy(out[name].reshape(b, a, 1))
         terms = out["reward_terms"]
-        group["reward_terms"] = TensorDict._new_unsafe(
-            {name: tensor(terms[name], b, a, 1) for name in REWARD_TERMS},
-            batch_size=agents_batch, device=device,
-        )
+        terms_td = {name: from_numpy(terms[name].reshape(b, a, 1)) for name in REWARD_TERMS}
         done_array = out["done"]
         terminated_array = out["terminated"]
         # The per-agent copies of the root flags, as fresh arrays (never views of the root's).
-        group["done"] = tensor(np.repeat(done_array, a).reshape(b, a, 1))
-        group["terminated"] = tensor(np.repeat(terminated_array, a).reshape(b, a, 1))
-        if with_reward:
-            group["reward"] = tensor(out["reward"], b, a, 1)
+        group_done = from_numpy(np.repeat(done_array, a).reshape(b, a, 1))
+        group_terminated = from_numpy(np.repeat(terminated_array, a).reshape(b, a, 1))
         root = {
-            GROUP: TensorDict._new_unsafe(group, batch_size=agents_batch, device=device),
-            "done": tensor(done_array, b, 1),
-            "terminated": tensor(terminated_array, b, 1),
-            "truncated": tensor(out["truncated"], b, 1),
-            "step_count": tensor(out["step_count"], b, 1),
-            "episode_collisions": tensor(out["episode_collisions"]),
-            "episode_moves": tensor(out["episode_moves"], b, 1),
+            "done": from_numpy(done_array.reshape(b, 1)),
+            "terminated": from_numpy(terminated_array.reshape(b, 1)),
+            "truncated": from_numpy(out["truncated"].reshape(b, 1)),
+            "step_count": from_numpy(out["step_count"].reshape(b, 1)),
+            "episode_collisions": from_numpy(out["episode_collisions"]),
+            "episode_moves": from_numpy(out["episode_moves"].reshape(b, 1)),
         }
+        reward = from_numpy(out["reward"].reshape(b, a, 1)) if with_reward else None
+        if device is not None and device.type != "cpu":
+            group = {name: value.to(device) for name, value in group.items()}
+            terms_td = {name: value.to(device) for name, value in terms_td.items()}
+            group_done, group_terminated = group_done.to(device), group_terminated.to(device)
+            root = {name: value.to(device) for name, value in root.items()}
+            reward = None if reward is None else reward.to(device)
+        group["reward_terms"] = TensorDict._new_unsafe(terms_td, batch_size=agents_batch,
+                                                       device=device)
+        group["done"] = group_done
+        group["terminated"] = group_terminated
+        if reward is not None:
+            group["reward"] = reward
+        root = {GROUP: TensorDict._new_unsafe(group, batch_size=agents_batch, device=device),
+                **root}
         return TensorDict._new_unsafe(root, batch_size=self.batch_size, device=device)
 
     def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
@@ -158,6 +162,27 @@ class CrampEnv(EnvBase):
         return next_tensordict_out
 
     # -- EnvBase hooks ---------------------------------------------------------------------------
+    def step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """`EnvBase.step` without its generic work for the plain call: a `TensorDict` of the
+        env's batch and device with no ``"_step"`` (partial steps) and no preset ``"next"``.
+        It then only runs `_step` (whose output already has every key in its spec shape, see
+        `_step_proc_data`) and stores the result under ``"next"`` exactly as `EnvBase.step`
+        does; any other call, and any call with ``run_type_checks``, goes to `EnvBase.step`."""
+        if (
+            type(tensordict) is not TensorDict
+            or self.run_type_checks
+            or tensordict.batch_size != self.batch_size
+            or tensordict.device != self.device
+        ):
+            return super().step(tensordict)
+        keys = tensordict.keys()
+        if "_step" in keys or "next" in keys:
+            return super().step(tensordict)
+        tensordict._set_str(
+            "next", self._step(tensordict), inplace=False, validated=True, non_blocking=False
+        )
+        return tensordict
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDict:
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
