@@ -72,8 +72,11 @@ def test_corrupt_newest_falls_back_with_warning(tmp_path: Path, damage: str) -> 
         got = ckpt.load_latest_valid(tmp_path)
     assert got is not None and got.path.name == "ckpt-000000000010.pt"
     assert torch.equal(got.payload["model"]["w"], torch.full((3, 4), 1.0))
+    # The damaged file is kept aside under both its names (the next save must not replace it).
+    assert (tmp_path / "ckpt-000000000020.pt.unreadable").read_bytes() == data
+    assert (tmp_path / "latest.pt.unreadable").read_bytes() == data
     with pytest.raises(ckpt.CheckpointError, match="ckpt-000000000020.pt"):
-        ckpt.load(newest)
+        ckpt.load(tmp_path / "ckpt-000000000020.pt.unreadable")
 
 
 class _Exploit:

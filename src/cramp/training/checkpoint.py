@@ -5,12 +5,20 @@ it, ``os.replace`` it onto ``ckpt-<frames>.pt``, fsync the folder, point ``lates
 (hard link swapped in with ``os.replace``), and only then prune old files. A crash at any moment
 leaves the previous checkpoint loadable. Every file is sealed (format marker, schema version,
 content digest) so the verifying loader catches truncation and corruption.
+
+Unreadable files are never overwritten: :func:`load_latest_valid` (what ``resume=true`` calls)
+renames every checkpoint that fails verification to ``<name>.unreadable`` (``.unreadable.1``,
+... when taken) and names the new path in its warning, so neither the next save (which would
+replace ``latest.pt`` or a ``ckpt-<frames>.pt`` of the same frame count) nor pruning can destroy
+what may still be recovered by hand. When a file cannot be moved aside the run is refused
+(:class:`CheckpointError`) instead of started over it.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -25,7 +33,6 @@ from cramp.policy.checkpoint import (
     CheckpointError,
     LoadedCheckpoint,
     load,
-    load_latest_valid,
     payload_digest,
     sealed,
     step_checkpoints,
@@ -44,9 +51,13 @@ __all__ = [
     "payload_digest",
     "save",
     "sealed",
+    "set_aside",
     "step_checkpoints",
     "step_file_name",
+    "UNREADABLE_SUFFIX",
 ]
+
+UNREADABLE_SUFFIX = ".unreadable"
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -129,4 +140,81 @@ def save(directory: Path, payload: Mapping[str, Any], frames: int, keep_last: in
             pass
     return target
 
+
+def set_aside(path: Path) -> Path:
+    """Rename the unreadable checkpoint ``path`` to ``<name>.unreadable`` (``.unreadable.<n>``
+    when that exists) in the same folder; returns the new path. Raises
+    :class:`CheckpointError` when it cannot be moved (the caller must not write over it)."""
+    path = Path(path)
+    target = path.with_name(path.name + UNREADABLE_SUFFIX)
+    n = 1
+    while target.exists() or target.is_symlink():
+        target = path.with_name(f"{path.name}{UNREADABLE_SUFFIX}.{n}")
+        n += 1
+    try:
+        try:
+            # A hard link then an unlink: never replaces a file that appeared at ``target``.
+            os.link(path, target)
+        except OSError:
+            if target.exists():
+                raise
+            os.rename(path, target)  # file systems without hard links
+        else:
+            os.unlink(path)
+    except OSError as err:
+        try:
+            if target.exists() and path.exists() and os.path.samefile(path, target):
+                os.unlink(target)
+        except OSError:
+            pass
+        raise CheckpointError(
+            f"{path} is unreadable and could not be moved aside to {target} "
+            f"({err.strerror or err}); move or delete it yourself, or start with resume=false"
+        ) from err
+    _fsync_dir(path.parent)
+    return target
+
+
+def load_latest_valid(
+    directory: Path, set_aside_unreadable: bool = True
+) -> LoadedCheckpoint | None:
+    """The newest checkpoint in ``directory`` that verifies, or None when there is none.
+
+    ``latest.pt`` is tried first, then ``ckpt-*.pt`` newest first. Every file that fails is
+    reported with a warning naming it and the reason, and (``set_aside_unreadable``, the
+    default: the training run is about to write into ``directory``) moved to
+    ``<name>.unreadable`` by :func:`set_aside`, every name of it: ``latest.pt`` is a hard link
+    to a step file, so both names go. The read-only lookup of inference is
+    :func:`cramp.policy.checkpoint.load_latest_valid`.
+    """
+    directory = Path(directory)
+    candidates: list[Path] = []
+    latest = directory / LATEST_NAME
+    if latest.exists():
+        candidates.append(latest)
+    candidates.extend(path for _, path in step_checkpoints(directory))
+    bad: dict[tuple[int, int], Path] = {}
+    for path in candidates:
+        try:
+            st = path.stat()
+        except FileNotFoundError:
+            continue
+        inode = (st.st_dev, st.st_ino)
+        if inode in bad:  # another name of a file that already failed
+            if set_aside_unreadable:
+                moved = set_aside(path)
+                warnings.warn(f"skipping checkpoint: {path} is the same unreadable file as "
+                              f"{bad[inode]}; moved it to {moved}", RuntimeWarning, stacklevel=2)
+            continue
+        try:
+            return LoadedCheckpoint(path=path, payload=load(path))
+        except CheckpointError as err:
+            if not path.exists():  # pruned by a concurrent save in between
+                continue
+            bad[inode] = path
+            where = ""
+            if set_aside_unreadable:
+                where = f"; moved it to {set_aside(path)}"
+            warnings.warn(f"skipping checkpoint: {err}{where}", RuntimeWarning, stacklevel=2)
+    return None
 
