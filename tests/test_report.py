@@ -23,6 +23,7 @@ from cramp.evaluation.report import (
     ReportError,
     Source,
     main,
+    mark_quick_look,
     parse_source,
     read_summary,
     report_markdown,
@@ -66,16 +67,19 @@ def _result(suite: str, sets: list[InstanceSet], success: dict[str, float], seed
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, Path]:
-    """Output folders: three table1 runs (two policies, LaCAM), one ablation run and one
-    pogema_random run, two instances per set."""
+    """Output folders: table1 runs (two policies, LaCAM, a mixed quick look and a quick look of
+    a policy), one ablation run and one pogema_random run, two instances per set. ``full``,
+    ``no_gnn`` and ``lacam`` stand for full runs (no ``limit=`` recorded); the others are quick
+    looks and get their table.md marked as ``python -m cramp.evaluate limit=`` does."""
     root = tmp_path_factory.mktemp("runs")
     table1 = build_suite("table1", limit=2)
     ablation = build_suite("ablation", limit=2)
     pogema = build_suite("pogema_random", limit=2, options={"agents": [8, 16]})
     made = {
-        "full": _result("table1", table1, {"policy": 1.0}, 1, "/ckpt/full.pt", limit=2),
-        "no_gnn": _result("table1", table1, {"policy": 0.5}, 2, "/ckpt/no_gnn.pt", limit=2),
-        "lacam": _result("table1", table1, {"lacam": 1.0}, 3, limit=2),
+        "full": _result("table1", table1, {"policy": 1.0}, 1, "/ckpt/full.pt"),
+        "no_gnn": _result("table1", table1, {"policy": 0.5}, 2, "/ckpt/no_gnn.pt"),
+        "quick": _result("table1", table1, {"policy": 1.0}, 7, "/ckpt/quick.pt", limit=2),
+        "lacam": _result("table1", table1, {"lacam": 1.0}, 3),
         "mixed": _result("table1", table1, {"policy": 0.5, "lacam": 1.0, "greedy": 0.2}, 4,
                          "/ckpt/mixed.pt", limit=2),
         "ablation": _result("ablation", ablation, {"policy": 0.5}, 5, "/ckpt/abl.pt", 2),
@@ -86,6 +90,8 @@ def runs(tmp_path_factory) -> dict[str, Path]:
         patch.setattr("cramp.evaluation.plots.plot_against_agents", lambda *a, **k: [])
         for name, result in made.items():
             write_outputs(result, root / name)
+            if result.config.limit is not None:
+                mark_quick_look(root / name)
     return {name: root / name for name in made}
 
 
@@ -137,7 +143,7 @@ def test_two_policies_and_lacam_combined_with_labels_ranks_and_sources(runs):
     sources = _section(text, "Sources").split("## Paper")[0]
     assert (f"- `CRAMP (ours)` (learned policy, pure, ranked): planner `policy` of "
             f"`{runs['full']}`, checkpoint `/ckpt/full.pt`, execution `sample(T=1)/valid`; 32 "
-            "episodes in 16 sets (quick look: the first 2 instances of every set).") in sources
+            "episodes in 16 sets.") in sources
     assert "`/ckpt/no_gnn.pt`" in sources
     assert f"- `lacam` (centralised reference, not ranked): planner `lacam` of `{runs['lacam']}`" \
         in sources
@@ -160,8 +166,9 @@ def test_labelled_reference_stays_unranked_and_multi_planner_folders_get_prefixe
                             Source(runs["mixed"], "v2")])
     assert _row(text, 8, "LaCAM 10s (measured, centralised)")[0] == "100"
     assert _row(text, 8, "policy (measured, pure)")[0] == "**100**"
-    for name, kind in (("v2/policy", "pure"), ("v2/lacam", "centralised"),
-                       ("v2/greedy", "baseline")):
+    # `mixed` is a quick look: its rows say so (and are not ranked, see below).
+    for name, kind in (("v2/policy", "pure, quick look"), ("v2/lacam", "centralised, quick look"),
+                       ("v2/greedy", "baseline, quick look")):
         assert _row(text, 16, f"{name} (measured, {kind})")
     assert "- `v2/greedy` (baseline, not ranked): planner `greedy`" in text
     assert "- `LaCAM 10s` (centralised reference, not ranked)" in text
@@ -248,3 +255,32 @@ def test_command_line_writes_the_report(runs, tmp_path):
     assert done.returncode == 0, done.stderr
     assert out.read_text(encoding="utf-8") == report_markdown(
         [Source(runs["full"], "ours"), Source(runs["lacam"])])
+
+
+def test_quick_look_rows_are_labelled_and_never_ranked(runs):
+    # The quick look solves everything, like `full`: ranked, it would share the bold.
+    text = report_markdown([Source(runs["full"], "full"), Source(runs["quick"], "quick")])
+    assert _row(text, 8, "full (measured, pure)")[0] == "**100**"
+    quick = _row(text, 8, "quick (measured, pure, quick look)")
+    assert quick[0] == "100" and not any("**" in c or c.startswith("_") for c in quick)
+    assert "- `quick` (learned policy, pure, not ranked (quick look)): planner `policy`" in text
+    assert "*Quick look* rows (`limit=`: the first 2 instances of every set) are not ranked" \
+        in text
+    # Alone, a quick look ranks nothing either: only the paper's rows carry marks.
+    alone = report_markdown([Source(runs["quick"])])
+    for agents in (8, 16, 32, 64):
+        row = _row(alone, agents, "policy (measured, pure, quick look)")
+        assert not any("**" in c or c.startswith("_") for c in row), row
+
+
+def test_quick_look_table_md_is_marked(runs, tmp_path):
+    """What ``python -m cramp.evaluate limit=N`` leaves: its own table.md ranks nothing."""
+    own = (runs["quick"] / "table.md").read_text(encoding="utf-8")
+    assert own.startswith("# Evaluation: suite `table1`")
+    assert "Quick look: the first 2 instances of every set." in own
+    for agents in (8, 16, 32, 64):
+        row = _row(own, agents, "policy (measured, pure, quick look)")
+        assert not any("**" in c or c.startswith("_") for c in row), row
+    assert "| PRIMAL |" in own and "**" in own.split("**8 agents**")[1]  # paper rows still ranked
+    assert not mark_quick_look(runs["quick"])  # idempotent
+    assert not mark_quick_look(runs["full"])  # a full run is left alone

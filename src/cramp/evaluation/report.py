@@ -15,7 +15,11 @@ So a single folder without a label reproduces the sections of its own ``table.md
 Labels (``FOLDER=LABEL``): a folder with one planner shows it as ``LABEL``; a folder with
 several planners shows each as ``LABEL/planner``; without a label the planner names stay.
 A label given to a centralised reference or a baseline (`tables.UNRANKED_PLANNERS`) stays
-unranked in Table I; a learned policy's label is ranked with the paper's rows.
+unranked in Table I; a learned policy's label is ranked with the paper's rows, unless its run
+was a quick look (``limit=``: the first N instances of every set): such rows are labelled
+``quick look`` and never ranked against the paper's rows, which are means over all 100
+instances. `mark_quick_look` applies the same rule to a quick-look run's own ``table.md``
+(``python -m cramp.evaluate limit=N`` calls it).
 """
 
 from __future__ import annotations
@@ -37,9 +41,11 @@ __all__ = [
     "Source",
     "load_run",
     "main",
+    "mark_quick_look",
     "parse_source",
     "read_summary",
     "report_markdown",
+    "source_problems",
 ]
 
 SUMMARY = "summary.csv"
@@ -181,8 +187,18 @@ def _table_md_facts(folder: Path) -> tuple[str | None, str | None, int | None]:
 
 
 def load_run(folder: str | Path) -> RunOutput:
-    """Read one evaluation output folder (see the runner's module docstring for its files)."""
+    """Read one evaluation output folder (see the runner's module docstring for its files);
+    raises `ReportError` naming the folder or file for anything it cannot read."""
     folder = Path(folder)
+    try:
+        return _load_run(folder)
+    except (OSError, UnicodeDecodeError, csv.Error) as error:
+        reason = getattr(error, "strerror", None) or str(error).splitlines()[0]
+        raise ReportError(f"{folder}: cannot be read ({type(error).__name__}: {reason})") \
+            from error
+
+
+def _load_run(folder: Path) -> RunOutput:
     rows = read_summary(folder)
     suites = sorted({row["suite"] for row in rows})
     if len(suites) != 1:
@@ -300,10 +316,15 @@ _ROLES = {
 }
 
 
-def _role(kind: str, suite: str) -> str:
+QUICK_LOOK = "quick look"
+
+
+def _role(kind: str, suite: str, quick_look: bool = False) -> str:
     role = _ROLES.get(kind, kind)
     if suite != "table1":
         return role
+    if quick_look and kind == "pure":
+        return role + f", not ranked ({QUICK_LOOK})"
     return role + (", ranked" if kind == "pure" else ", not ranked")
 
 
@@ -311,8 +332,8 @@ def _source_line(entry: _Entry) -> str:
     run = entry.run
     episodes = sum(row["episodes"] for row in run.rows if row["planner"] == entry.planner)
     sets = sum(1 for row in run.rows if row["planner"] == entry.planner)
-    text = (f"- `{entry.name}` ({_role(entry.kind, run.suite)}): planner `{entry.planner}` "
-            f"of `{run.folder}`")
+    role = _role(entry.kind, run.suite, quick_look=run.limit is not None)
+    text = f"- `{entry.name}` ({role}): planner `{entry.planner}` of `{run.folder}`"
     if entry.planner == "policy" and run.checkpoint:
         origin = f"{run.policy_origin} " if run.policy_origin else "checkpoint "
         text += f", {origin}`{run.checkpoint}`"
@@ -366,6 +387,49 @@ def _pogema_section(entries: Sequence[_Entry], names: list[str]) -> list[str]:
             tables.pogema_markdown(per_instance, names, kinds=kinds)]
 
 
+def _table1_section(entries: Sequence[_Entry], names: list[str],
+                    rows: list[tuple[str, dict[str, Any]]]) -> list[str]:
+    """The "Paper Table I layout" section: quick-look rows are labelled and never ranked."""
+    measured = {(name, r["num_agents"], r["density"]): r for name, r in rows}
+    quick = {e.name for e in entries if e.run.limit is not None}
+    unranked = {e.name for e in entries if e.planner in tables.UNRANKED_PLANNERS} | quick
+    kinds = {e.name: e.kind + (f", {QUICK_LOOK}" if e.name in quick else "") for e in entries}
+    section = ["## Paper Table I layout", "",
+               tables.table1_markdown(measured, names, unranked=unranked, kinds=kinds)]
+    if quick:
+        limits = sorted({e.run.limit for e in entries if e.name in quick})
+        firsts = "/".join(str(limit) for limit in limits)
+        section += [f"*{QUICK_LOOK.capitalize()}* rows (`limit=`: the first {firsts} instances "
+                    "of every set) are not ranked: the paper's rows are means over all 100 "
+                    "instances of a set. Evaluate without `limit=` to rank a policy.", ""]
+    return section
+
+
+def mark_quick_look(folder: str | Path) -> bool:
+    """Rewrite the Table I section of a quick-look run's ``table.md`` (``limit=``) so that its
+    rows say ``quick look`` and are not ranked against the paper's rows (`_table1_section`);
+    the rest of the file is kept. Returns whether the file changed."""
+    folder = Path(folder)
+    path = folder / TABLE
+    if not path.is_file():
+        return False
+    run = load_run(folder)
+    text = path.read_text(encoding="utf-8")
+    head, mark, rest = text.partition("## Paper Table I layout")
+    if run.limit is None or run.suite != "table1" or not mark:
+        return False
+    _, tail_mark, tail = rest.partition("## Per set")
+    entries = [_Entry(p, p, run) for p in run.planners]
+    section = "\n".join(_table1_section(entries, list(run.planners), _measured_rows(entries)))
+    new = head + section + "\n" + tail_mark + tail
+    if new == text:
+        return False
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(new, encoding="utf-8")
+    tmp.replace(path)
+    return True
+
+
 def report_markdown(sources: Sequence[Source]) -> str:
     """The combined report of ``sources`` (see the module docstring) as Markdown."""
     entries = _entries(sources)
@@ -376,11 +440,7 @@ def report_markdown(sources: Sequence[Source]) -> str:
              *_count_notes(entries)]
     rows = _measured_rows(entries)
     if suite == "table1":
-        measured = {(name, r["num_agents"], r["density"]): r for name, r in rows}
-        unranked = {e.name for e in entries if e.planner in tables.UNRANKED_PLANNERS}
-        kinds = {e.name: e.kind for e in entries}
-        parts += ["## Paper Table I layout", "",
-                  tables.table1_markdown(measured, names, unranked=unranked, kinds=kinds)]
+        parts += _table1_section(entries, names, rows)
     elif suite == "ablation":
         measured = {(name, r["num_agents"]): r for name, r in rows}
         parts += ["## Paper Table II layout", "", tables.ablation_markdown(measured, names)]
@@ -393,10 +453,37 @@ def report_markdown(sources: Sequence[Source]) -> str:
     return "\n".join(parts)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line usage error (exit 2) instead of the usage block plus a line."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        print(f"error: {message} (usage: {self.prog} FOLDER[=LABEL] [FOLDER[=LABEL] ...] "
+              "[--out FILE.md])", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def source_problems(texts: Sequence[str]) -> tuple[list[Source], list[str]]:
+    """The parsed sources and every problem of the arguments ``texts`` (a bad label, a folder
+    that cannot be read), one line each, all of them at once."""
+    sources: list[Source] = []
+    problems: list[str] = []
+    for text in texts:
+        try:
+            sources.append(parse_source(text))
+        except ReportError as error:
+            problems.append(str(error))
+    for source in sources:
+        try:
+            load_run(source.folder)
+        except ReportError as error:
+            problems.append(str(error))
+    return sources, problems
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m cramp.report FOLDER[=LABEL] ... [--out FILE.md]``; exit 0, or 2 on bad
-    input (the message names the folder or file)."""
-    parser = argparse.ArgumentParser(
+    input, every problem on its own line (each names the folder or file)."""
+    parser = _Parser(
         prog="python -m cramp.report",
         description="Put the tables of several python -m cramp.evaluate output folders (one "
                     "suite) side by side, each planner renamed by its folder's label.",
@@ -406,16 +493,26 @@ def main(argv: Sequence[str] | None = None) -> int:
                              "(LABEL/planner when it holds several)")
     parser.add_argument("--out", metavar="FILE.md", help="write the report here (default: print)")
     args = parser.parse_args(argv)
-    try:
-        text = report_markdown([parse_source(s) for s in args.sources])
-    except ReportError as error:
-        print(f"error: {error}", file=sys.stderr)
+    sources, problems = source_problems(args.sources)
+    text = None
+    if not problems:
+        try:
+            text = report_markdown(sources)
+        except ReportError as error:
+            problems.append(str(error))
+    if problems:
+        for problem in problems:
+            print(f"error: {problem}", file=sys.stderr)
         return 2
     if args.out is None:
         sys.stdout.write(text)
-    else:
-        out = Path(args.out)
+        return 0
+    out = Path(args.out)
+    try:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text, encoding="utf-8")
-        print(f"wrote {out}")
+    except OSError as error:
+        print(f"error: --out {out}: cannot write ({error.strerror or error})", file=sys.stderr)
+        return 2
+    print(f"wrote {out}")
     return 0
