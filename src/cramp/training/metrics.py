@@ -1,6 +1,7 @@
 """Training metrics: batch statistics, tensorboard + CSV writers, console progress line.
 
-Metric names (tensorboard tags and CSV columns) are documented in docs/training.md.
+Metric names (tensorboard tags and CSV columns) are documented in docs/training.md, "Logged
+metrics" (held equal to what a run writes by tests/test_failure_metrics_docs.py).
 """
 
 from __future__ import annotations
@@ -72,20 +73,40 @@ class MetricsWriter:
         self.columns = ["iteration", "frames", "agent_steps", "wall_s", *csv_columns]
         self._csv_file: TextIO | None = None
         self._csv = None
+        self._csv_path = run_dir / "metrics.csv"
+        # A resumed run: rows the previous run wrote past the resumed checkpoint are dropped
+        # when the first new row arrives (see `drop_rows_from`).
+        self._trim_pending = False
         if use_csv:
-            path = run_dir / "metrics.csv"
+            path = self._csv_path
             resume = append and path.exists()
             if resume:
                 _adopt_columns(path, self.columns)
-            self._csv_file = open(path, "a" if resume else "w", newline="")  # noqa: SIM115
-            self._csv = csv.DictWriter(self._csv_file, self.columns, extrasaction="ignore")
-            if not resume:
-                self._csv.writeheader()
+                self._trim_pending = True
+            self._open(append=resume)
+
+    def _open(self, append: bool) -> None:
+        self._csv_file = open(self._csv_path, "a" if append else "w", newline="")  # noqa: SIM115
+        self._csv = csv.DictWriter(self._csv_file, self.columns, extrasaction="ignore")
+        if not append:
+            self._csv.writeheader()
 
     def write(self, row: Mapping[str, float], frames: int) -> None:
+        if self._trim_pending and self._csv is not None:
+            self._trim_pending = False
+            self._csv_file.close()
+            dropped = drop_rows_from(self._csv_path, row)
+            self._open(append=True)
+            if dropped:
+                print(f"metrics.csv: dropped {dropped} row(s) at or past iteration "
+                      f"{int(row.get('iteration', 0))} written before the resume (the run "
+                      "resumed from an older checkpoint)", flush=True)
         if self.tb is not None:
-            scalars = {k: v for k, v in row.items() if isinstance(v, (int, float))
-                       and math.isfinite(v) and k not in ("iteration", "frames")}
+            # Undefined values (a makespan with no success, boosted success with no replay)
+            # are logged as NaN, as in metrics.csv: every tag of docs/training.md exists from
+            # the first row that carries its group, whatever the values.
+            scalars = {k: float(v) for k, v in row.items() if isinstance(v, (int, float))
+                       and k not in ("iteration", "frames")}
             self.tb.log_metrics(scalars, step=frames)
         if self._csv is not None:
             self._csv.writerow({k: row.get(k, "") for k in self.columns})
@@ -97,6 +118,45 @@ class MetricsWriter:
         if self.tb is not None:
             self.tb.experiment.flush()
             self.tb.experiment.close()
+
+
+def _row_position(row: Mapping[str, Any]) -> tuple[float, float]:
+    """Where a row stands in a run: (iteration, pretraining round; -1 for an RL row)."""
+
+    def number(key: str) -> float:
+        value = row.get(key, "")
+        try:
+            return float(value) if value not in ("", None) else -1.0
+        except (TypeError, ValueError):
+            return -1.0
+
+    return number("iteration"), number("pretrain/round")
+
+
+def drop_rows_from(path: Path, first_new_row: Mapping[str, Any]) -> int:
+    """Drop the rows of ``path`` that a resumed run is about to write again: every row at or
+    past ``first_new_row`` (same or later iteration; for pretraining rows, iteration 0, the same
+    or a later ``pretrain/round``). They were written by the run that was interrupted, after
+    the checkpoint it resumed from (a fallback past an unreadable newest checkpoint, a crash
+    between a row and its checkpoint). Atomic (temp file, fsync, rename); returns how many rows
+    went."""
+    cut = _row_position(first_new_row)
+    with open(path, newline="") as handle:
+        reader = csv.DictReader(handle)
+        columns = list(reader.fieldnames or [])
+        rows = list(reader)
+    kept = [row for row in rows if _row_position(row) < cut]
+    if len(kept) == len(rows):
+        return 0
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(kept)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+    return len(rows) - len(kept)
 
 
 def _adopt_columns(path: Path, columns: list[str]) -> None:
