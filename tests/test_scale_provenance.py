@@ -56,8 +56,37 @@ def test_local_ray_is_loopback_without_dashboard_unless_asked():
     assert ray_init_kwargs(on.collector)["include_dashboard"] is True
     joined = build_config({"collector": {"kind": "ray", "ray_address": "auto"}})
     assert ray_init_kwargs(joined.collector) == {
-        "address": "auto", "namespace": "cramp", "log_to_driver": True, "configure_logging": False,
+        "address": "auto", "namespace": "cramp", "log_to_driver": False,
+        "configure_logging": False,
     }
+
+
+def test_actor_output_stays_in_ray_logs_unless_asked(monkeypatch):
+    cfg = build_config({"collector": {"kind": "ray"}})
+    monkeypatch.delenv("CRAMP_RAY_LOG_TO_DRIVER", raising=False)
+    assert ray_init_kwargs(cfg.collector)["log_to_driver"] is False
+    monkeypatch.setenv("CRAMP_RAY_LOG_TO_DRIVER", "1")
+    assert ray_init_kwargs(cfg.collector)["log_to_driver"] is True
+
+
+def test_worker_and_learner_threads_are_set_deliberately(monkeypatch):
+    from cramp.training.collectors import learner_threads, local_worker_processes, worker_threads
+
+    cfg = build_config({"collector": {"kind": "sync", "num_workers": 2}})
+    assert worker_threads(cfg.collector) == 1
+    assert worker_threads(build_config(
+        {"collector": {"worker_num_cpus": 2.5}}).collector) == 2
+    assert local_worker_processes(cfg) == 2
+    assert local_worker_processes(build_config({"collector": {"kind": "single"}})) == 0
+    assert local_worker_processes(build_config(
+        {"collector": {"kind": "ray", "ray_address": "auto"}})) == 0
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert learner_threads(cfg) == 3
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: set(range(8)))
+    assert learner_threads(cfg) == 6  # 8 cores less 2 single-threaded workers
+    assert learner_threads(build_config({"collector": {"kind": "single"}})) == 8
+    assert learner_threads(build_config({"deterministic": True})) == 1
 
 
 def test_scale_out_fields_are_all_validated_at_once():

@@ -6,6 +6,7 @@ watches every process it spawns, and checks that none is left once the run ends.
 
 from __future__ import annotations
 
+import ipaddress
 import os
 import signal
 import socket
@@ -87,6 +88,29 @@ class Watched:
                 os.kill(pid, signal.SIGKILL)
 
 
+def _is_loopback(host: str) -> bool:
+    address = ipaddress.ip_address(host.split("%")[0])
+    mapped = getattr(address, "ipv4_mapped", None)
+    return address.is_loopback or (mapped is not None and mapped.is_loopback)
+
+
+def _listeners(run: Watched) -> set[tuple[str, int, str]]:
+    """(address, port, process name) of every TCP/UDP socket the run's processes listen on."""
+    found = set()
+    for pid in [run.proc.pid, *run.seen]:
+        try:
+            proc = psutil.Process(pid)
+            name = proc.name()
+            for conn in proc.net_connections(kind="inet"):
+                listening = conn.status == psutil.CONN_LISTEN or (
+                    conn.type == socket.SOCK_DGRAM and not conn.raddr)
+                if listening and conn.laddr:
+                    found.add((conn.laddr.ip, conn.laddr.port, name))
+        except psutil.Error:
+            continue
+    return found
+
+
 def _alive(pid: int) -> bool:
     try:
         return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
@@ -125,12 +149,20 @@ def _collector_actor(run: Watched) -> psutil.Process | None:
     return None
 
 
+def _collected(ckpts: Path) -> bool:
+    """A checkpoint after at least one RL batch (pretraining checkpoints hold 0 frames)."""
+    from cramp.training.checkpoint import step_checkpoints
+
+    steps = step_checkpoints(ckpts)
+    return bool(steps) and steps[0][0] > 0
+
+
 @pytest.mark.slow
 def test_killed_ray_worker_ends_the_run_and_resume_continues(tmp_path: Path):
     ckpts = tmp_path / "checkpoints"
     run = Watched([*TRAIN, f"hydra.run.dir={tmp_path}", "total_frames=1000000"])
     try:
-        assert run.wait(timeout=150, until=lambda: (ckpts / "latest.pt").exists())
+        assert run.wait(timeout=300, until=lambda: _collected(ckpts))
         assert run.proc.poll() is None, run.output()[-3000:]
         actor = _collector_actor(run)
         assert actor is not None, run.seen
@@ -157,3 +189,54 @@ def test_killed_ray_worker_ends_the_run_and_resume_continues(tmp_path: Path):
         assert resumed.survivors() == []
     finally:
         resumed.kill()
+
+
+@pytest.mark.slow
+def test_local_ray_listens_on_loopback_only(tmp_path: Path):
+    """Every socket the learner, GCS, raylet, agents and actors listen on is bound to loopback
+    (issue 16, item 7): Ray would otherwise publish the machine's address and bind its gRPC
+    servers on all interfaces. Sockets are sampled while the collector runs."""
+    ckpts = tmp_path / "checkpoints"
+    run = Watched([*TRAIN, f"hydra.run.dir={tmp_path}", "total_frames=1000000"])
+    listening: set[tuple[str, int, str]] = set()
+    try:
+        assert run.wait(timeout=300, until=lambda: _collected(ckpts))
+        assert run.proc.poll() is None, run.output()[-3000:]
+        for _ in range(10):  # actors, agents and the driver's server are all up by now
+            run.poll_children()
+            listening |= _listeners(run)
+            time.sleep(0.3)
+        run.proc.send_signal(signal.SIGINT)
+        assert run.wait(timeout=120)
+        assert run.proc.returncode == 0, run.output()[-3000:]
+    finally:
+        run.kill()
+    names = {name for _, _, name in listening}
+    assert any("gcs_server" in n for n in names) and any("raylet" in n for n in names), names
+    assert any(n.startswith("ray::") for n in names), names
+    outside = sorted(entry for entry in listening if not _is_loopback(entry[0]))
+    assert outside == [], f"listening beyond loopback: {outside} (all: {sorted(listening)})"
+
+
+@pytest.mark.slow
+def test_ray_worker_killed_before_the_first_batch_is_named(tmp_path: Path):
+    """An actor that dies while the learner is still pretraining (its checkpoint holds 0
+    frames) is named when collection starts, not after a 60 s weight-sync rendezvous ending
+    in a DistStoreError traceback."""
+    ckpts = tmp_path / "checkpoints"
+    # More DAgger rounds keep the learner pretraining for a while after its first checkpoint.
+    run = Watched([*TRAIN, f"hydra.run.dir={tmp_path}", "total_frames=1000000",
+                   "pretrain.dagger_rounds=3"])
+    try:
+        assert run.wait(timeout=300, until=lambda: (ckpts / "latest.pt").exists()
+                        and _collector_actor(run) is not None)
+        assert not _collected(ckpts), "collection began before the kill; the test needs it not"
+        _collector_actor(run).kill()
+        assert run.wait(timeout=120), "the run did not end after its worker was killed"
+        out = run.output()
+        assert run.proc.returncode == 3, out[-3000:]
+        assert "ray collector worker" in out and "DistStoreError" not in out, out[-3000:]
+        assert "Traceback" not in out, out[-3000:]
+        assert run.survivors() == []
+    finally:
+        run.kill()

@@ -12,13 +12,23 @@ the policy version (docs/scaling.md).
 
 A collector worker that dies makes TorchRL raise within about a second; :func:`next_batch`
 turns that into :class:`CollectorWorkerError` naming the worker. A worker that hangs is caught
-after ``timeout_s`` (TorchRL's idle counter, set per run).
+after ``timeout_s`` (TorchRL's idle counter, set per run). The surviving workers are then
+stopped within a bound (:func:`stop_processes`: join with a timeout, terminate, join, kill),
+never waited for without one, so the learner exits with the named error.
+
+Threads: every collector worker runs ``torch.set_num_threads(worker_threads(col))`` (the whole
+part of ``collector.worker_num_cpus``, at least 1; default 1 per worker) and the learner
+:func:`learner_threads` (``OMP_NUM_THREADS`` when set, else the cores this process may use
+less the local worker processes, at least 1; 1 with ``deterministic=true``).
 """
 
 from __future__ import annotations
 
+import math
+import os
 import re
-from collections.abc import Callable, Iterator
+import time
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 from tensordict import TensorDictBase
@@ -39,6 +49,97 @@ def derive_seed(base: int, *tags: int | str) -> int:
         for t in tags
     ]
     return int(np.random.SeedSequence(words).generate_state(1)[0] % 2**31)
+
+
+def worker_threads(col) -> int:
+    """Torch threads of one collector worker: the whole part of ``collector.worker_num_cpus``
+    (Ray's CPU request per actor), at least 1."""
+    cpus = col.worker_num_cpus
+    return max(1, int(cpus)) if isinstance(cpus, (int, float)) and math.isfinite(cpus) else 1
+
+
+def local_worker_processes(cfg: TrainConfig) -> int:
+    """Collector workers that run on this machine beside the learner."""
+    col = cfg.collector
+    if col.kind == "single":
+        return 0
+    if col.kind == "ray" and col.ray_address is not None:
+        return 0
+    if col.kind == "distributed" and col.dist_launcher != "local":
+        return 0
+    return int(col.num_workers) * worker_threads(col)
+
+
+def learner_threads(cfg: TrainConfig) -> int:
+    """Torch threads of the learner: 1 with ``deterministic``; ``OMP_NUM_THREADS`` when set (a
+    positive integer); else the cores this process may run on less those the local collector
+    workers use, at least 1."""
+    if cfg.deterministic:
+        return 1
+    env = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if env.isdigit() and int(env) > 0:
+        return int(env)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return max(1, cores - local_worker_processes(cfg))
+
+
+def apply_learner_threads(cfg: TrainConfig) -> int:
+    """Set the learner's torch thread count (:func:`learner_threads`) and return it."""
+    import torch
+
+    threads = learner_threads(cfg)
+    torch.set_num_threads(threads)
+    return threads
+
+
+def stop_processes(procs: Sequence, join_s: float = 5.0, kill_s: float = 2.0) -> None:
+    """Stop ``procs`` (``multiprocessing.Process``) within about ``join_s + kill_s`` seconds:
+    terminate the live ones, join each until the first deadline, kill what is left and join
+    until the second. Never ``close()`` a live process (that raises) nor join without a bound."""
+    alive = [p for p in procs if not getattr(p, "_closed", False) and p.is_alive()]
+    for proc in alive:
+        try:
+            proc.terminate()
+        except (OSError, ValueError):
+            pass
+    deadline = time.monotonic() + join_s
+    for proc in alive:
+        proc.join(timeout=max(0.0, deadline - time.monotonic()))
+    left = [p for p in alive if p.is_alive()]
+    for proc in left:
+        try:
+            proc.kill()
+        except (OSError, ValueError):
+            pass
+    deadline = time.monotonic() + kill_s
+    for proc in left:
+        proc.join(timeout=max(0.0, deadline - time.monotonic()))
+
+
+def _check_for_faulty_process(processes: Sequence) -> None:
+    """TorchRL's check for a dead worker (``torchrl._utils._check_for_faulty_process``) with a
+    bounded stop of the others: TorchRL's own terminates them, sleeps 0.1 s and ``close()``s
+    them, which raises ``ValueError: Cannot close a process while it is still running`` when a
+    terminated worker takes longer to exit (a loaded machine) and leaves it running."""
+    for index, proc in enumerate(processes):
+        if not getattr(proc, "_closed", False) and not proc.is_alive():
+            failed = f"worker {index} (exit code {proc.exitcode})"
+            stop_processes([p for p in processes if p is not proc])
+            raise RuntimeError(
+                f"At least one process failed: {failed}. Check for more infos in the log."
+            )
+
+
+def _install_bounded_failure_check() -> None:
+    # The multiprocess collectors import the check by name; replace it in each module.
+    from torchrl.collectors import _multi_async, _multi_base, _multi_sync
+
+    for module in (_multi_base, _multi_sync, _multi_async):
+        if hasattr(module, "_check_for_faulty_process"):
+            module._check_for_faulty_process = _check_for_faulty_process
 
 
 def _set_idle_timeout(seconds: float) -> None:
@@ -75,13 +176,41 @@ def build_collector(
         make = _worker_env_factories(cfg, epoch, num_workers=1)[0]
         return Collector(make, policy, frames_per_batch=col.frames_per_batch, **common)
     _set_idle_timeout(col.timeout_s)
+    _install_bounded_failure_check()
     makers = _worker_env_factories(cfg, epoch)
+    threads = dict(num_threads=learner_threads(cfg), num_sub_threads=worker_threads(col))
     if col.kind == "sync":
-        return MultiSyncCollector(
-            makers, policy, frames_per_batch=col.frames_per_batch, cat_results="stack", **common
+        return BoundedMultiSyncCollector(
+            makers, policy, frames_per_batch=col.frames_per_batch, cat_results="stack",
+            **threads, **common,
         )
     per_worker = col.envs_per_worker * col.steps_per_batch
-    return MultiAsyncCollector(makers, policy, frames_per_batch=per_worker, **common)
+    return BoundedMultiAsyncCollector(
+        makers, policy, frames_per_batch=per_worker, **threads, **common
+    )
+
+
+class _BoundedShutdown:
+    """``shutdown`` that always ends within ``SHUTDOWN_S`` (+ the kill fallback) and leaves no
+    worker running, also after a worker died (TorchRL's own may have left the others half
+    stopped)."""
+
+    SHUTDOWN_S = 10.0
+
+    def shutdown(self, timeout: float | None = None, *args, **kwargs) -> None:
+        budget = self.SHUTDOWN_S if timeout is None else float(timeout)
+        try:
+            super().shutdown(budget, *args, **kwargs)
+        finally:
+            stop_processes(list(getattr(self, "procs", ()) or ()), join_s=2.0, kill_s=2.0)
+
+
+class BoundedMultiSyncCollector(_BoundedShutdown, MultiSyncCollector):
+    """TorchRL's ``MultiSyncCollector`` with a bounded shutdown."""
+
+
+class BoundedMultiAsyncCollector(_BoundedShutdown, MultiAsyncCollector):
+    """TorchRL's ``MultiAsyncCollector`` with a bounded shutdown."""
 
 
 def _worker_env_factories(
@@ -125,7 +254,7 @@ def next_batch(iterator: Iterator[TensorDictBase], kind: str) -> TensorDictBase:
     """The next batch; a dead or hung worker becomes :class:`CollectorWorkerError`."""
     try:
         return next(iterator)
-    except RuntimeError as err:
+    except (RuntimeError, ValueError) as err:
         text = str(err)
         match = _FAILED.search(text)
         if match:
@@ -138,6 +267,11 @@ def next_batch(iterator: Iterator[TensorDictBase], kind: str) -> TensorDictBase:
             raise CollectorWorkerError(
                 f"a {kind} collector worker sent nothing within collector.timeout_s; "
                 "the run stops, the last checkpoint is unchanged"
+            ) from err
+        if "Cannot close a process while it is still running" in text:
+            # TorchRL's own failure check tripped over a surviving worker it had terminated.
+            raise CollectorWorkerError(
+                f"a {kind} collector worker died; the run stops, the last checkpoint is unchanged"
             ) from err
         raise
 

@@ -38,9 +38,10 @@ from cramp.training.provenance import PolicyVersionTag, stamp_batch
 _UNBOUNDED_FRAMES = 2**62
 
 
-def _rank_env(make_env: Callable):
+def _rank_env(make_env: Callable, num_threads: int = 1):
     # Inside a worker rank: Ctrl-C is for the learner (checkpoint, then an orderly shutdown).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    torch.set_num_threads(num_threads)  # collectors.worker_threads: 1 per worker by default
     return make_env()
 
 
@@ -110,11 +111,13 @@ class CrampDistributedCollector(DistributedCollector):
     def shutdown(self, timeout: float | None = None) -> None:
         if self._dead_workers():
             # The dead rank cannot acknowledge a shutdown; stop the others and drop the group.
-            for job in getattr(self, "jobs", []):
-                if hasattr(job, "terminate") and job.is_alive():
-                    job.terminate()
-                    job.join(timeout=10)
-                elif hasattr(job, "cancel") and not job.done():
+            from cramp.training.collectors import stop_processes
+
+            jobs = list(getattr(self, "jobs", []))
+            # Local ranks: terminate, join with a bound, kill what is left (never an open wait).
+            stop_processes([job for job in jobs if hasattr(job, "terminate")])
+            for job in jobs:
+                if hasattr(job, "cancel") and not job.done():
                     job.cancel(check=False)
             if torch.distributed.is_initialized():
                 torch.distributed.destroy_process_group()
@@ -142,8 +145,11 @@ def build_distributed_collector(
     }
     if col.slurm_partition:
         slurm["slurm_partition"] = col.slurm_partition
+    from cramp.training.collectors import worker_threads
+
+    threads = worker_threads(col)
     return CrampDistributedCollector(
-        [functools.partial(_rank_env, make) for make in make_envs],
+        [functools.partial(_rank_env, make, threads) for make in make_envs],
         policy,
         version_tag=version_tag,
         frames_per_batch=per_worker * (len(make_envs) if sync else 1),

@@ -6,11 +6,23 @@ through TorchRL's weight-sync scheme (``RayWeightSyncScheme``) after every learn
 the policy's :class:`~cramp.training.provenance.PolicyVersionTag` travels with them, so every
 frame names the weights it was acted with (docs/scaling.md).
 
-Ray runtime: with ``collector.ray_address`` null cramp starts a private local instance whose
-node address is 127.0.0.1, with the dashboard (and with it Ray's job-submission API, which runs
-arbitrary code for whoever reaches it) off unless ``collector.ray_dashboard=true``, and shuts it
-down when the collector is shut down. With an address it joins that cluster and leaves it
-running, killing only its own actors.
+Ray runtime: with ``collector.ray_address`` null cramp starts a private local instance bound
+to loopback (:func:`start_ray`): node address 127.0.0.1, so that the GCS, the raylet's node and
+object managers, the runtime-env agent, every worker's and the driver's gRPC server listen on
+127.0.0.1 only; the dashboard (and with it Ray's job-submission API, which runs arbitrary code
+for whoever reaches it) off unless ``collector.ray_dashboard=true``; Ray's token authentication
+on (its default); usage statistics off. It is shut down when the collector is. With an address
+it joins that cluster and leaves it running, killing only its own actors.
+
+Ray on Linux turns a node address of 127.0.0.1 into the machine's network address
+(``ray._private.services.resolve_ip_for_localhost``: a node must be reachable from other
+nodes) unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` says that this Ray instance is a single
+machine (``ray_constants.ENABLE_RAY_CLUSTER``); cramp sets it for its private instance, which
+is what keeps every listener on loopback.
+
+Console: actors do not forward their stdout/stderr to the learner (``log_to_driver=False``;
+it stays in Ray's session logs under ``/tmp/ray/session_latest/logs``) unless
+``CRAMP_RAY_LOG_TO_DRIVER=1``; the learner's own Ray logger is at WARNING.
 
 Failures: a worker actor that dies, or whose env raises, ends the run at once with
 :class:`~cramp.training.collectors.CollectorWorkerError` naming the worker (no restart: an
@@ -20,10 +32,13 @@ from the last checkpoint). A worker silent for ``collector.timeout_s`` ends it t
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import logging
 import math
 import os
 import signal
+import socket
 from collections.abc import Callable, Iterator
 
 import torch
@@ -36,6 +51,7 @@ from cramp.training.provenance import PolicyVersionTag, stamp_batch
 
 RAY_NAMESPACE = "cramp"
 LOOPBACK = "127.0.0.1"
+log = logging.getLogger("cramp")
 
 
 def _actor_env(make_env: Callable, num_threads: int):
@@ -46,10 +62,21 @@ def _actor_env(make_env: Callable, num_threads: int):
     return make_env()
 
 
+def _log_to_driver() -> bool:
+    return os.environ.get("CRAMP_RAY_LOG_TO_DRIVER", "").strip().lower() in ("1", "true", "yes")
+
+
 def ray_init_kwargs(col: CollectorConfig) -> dict:
     """The ``ray.init`` arguments for ``col``: join ``ray_address`` or start a private local
     instance on loopback, sized so that ``num_workers`` actors fit on this machine."""
-    common = {"namespace": RAY_NAMESPACE, "log_to_driver": True, "configure_logging": False}
+    common = {
+        "namespace": RAY_NAMESPACE,
+        # Actors' prints (TorchRL's and Ray's worker banners) stay in Ray's log files.
+        "log_to_driver": _log_to_driver(),
+        # Ray's records go through the learner's logging set-up (Hydra's), not a handler of
+        # Ray's own with file:line prefixes; start_ray sets the "ray" logger to WARNING.
+        "configure_logging": False,
+    }
     if col.ray_address is not None:
         return {"address": col.ray_address, **common}
     wanted_cpus = math.ceil(col.num_workers * col.worker_num_cpus)
@@ -67,16 +94,109 @@ def ray_init_kwargs(col: CollectorConfig) -> dict:
     }
 
 
+def _loopback_interface() -> str | None:
+    """The name of the loopback network interface (``lo`` on Linux, ``lo0`` on macOS)."""
+    try:
+        names = [name for _, name in socket.if_nameindex()]
+    except OSError:  # pragma: no cover
+        return None
+    return next((n for n in ("lo", "lo0") if n in names), None)
+
+
+@contextlib.contextmanager
+def _loopback_rendezvous() -> Iterator[None]:
+    """While TorchRL's ``RayWeightSyncScheme`` sets up its gloo group (the first weight
+    publication): its ``torch.distributed.TCPStore`` server, which listens on all interfaces
+    unless handed a listening socket, gets one bound to 127.0.0.1, and the address it tells
+    the actors (``gethostbyname(gethostname())``) is 127.0.0.1. Only for cramp's private local
+    instance; a TorchRL without these names is left alone (the loopback test would notice)."""
+    import torch.distributed as dist
+
+    try:
+        from torchrl.weight_update import _ray as scheme_module
+    except ImportError:  # pragma: no cover
+        yield
+        return
+    real_store = dist.TCPStore
+    real_socket = getattr(scheme_module, "socket", None)
+
+    def loopback_store(host_name, port, *args, **kwargs):
+        if kwargs.get("is_master") and not port and kwargs.get("master_listen_fd") is None:
+            listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            listener.bind((LOOPBACK, 0))
+            listener.listen(128)
+            port = listener.getsockname()[1]
+            kwargs["master_listen_fd"] = listener.detach()  # the store owns the socket now
+            host_name = LOOPBACK
+        return real_store(host_name, port, *args, **kwargs)
+
+    class _LoopbackNames:
+        gaierror = socket.gaierror
+
+        @staticmethod
+        def gethostname() -> str:
+            return "localhost"
+
+        @staticmethod
+        def gethostbyname(name: str) -> str:
+            return LOOPBACK
+
+    dist.TCPStore = loopback_store
+    if real_socket is not None:
+        scheme_module.socket = _LoopbackNames
+    try:
+        yield
+    finally:
+        dist.TCPStore = real_store
+        if real_socket is not None:
+            scheme_module.socket = real_socket
+
+
+def _single_machine_ray() -> None:
+    """Make Ray treat its node as a single machine so 127.0.0.1 stays the node address (see
+    the module docstring): the environment variable for the processes Ray spawns, the constant
+    it was read into for this one (``ray_constants`` is read once, at ``import ray``)."""
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    # The weight-sync gloo group of the learner and the actors (they inherit this environment
+    # through the raylet) binds its pairs to the loopback interface.
+    interface = _loopback_interface()
+    if interface is not None:
+        os.environ.setdefault("GLOO_SOCKET_IFNAME", interface)
+    try:
+        from ray._private import ray_constants
+
+        ray_constants.ENABLE_RAY_CLUSTER = False
+    except (ImportError, AttributeError):  # pragma: no cover - a Ray without the knob
+        pass
+
+
 def start_ray(col: CollectorConfig) -> bool:
-    """Initialise Ray for ``col``; returns whether cramp started (and so must stop) it."""
+    """Initialise Ray for ``col``; returns whether cramp started (and so must stop) it.
+
+    A private local instance listens on 127.0.0.1 only; a node address other than loopback
+    after start-up (a Ray whose knobs changed) is logged as a warning.
+    """
     import ray
 
     if ray.is_initialized():
         return False
     # No usage reports leave the machine from a run cramp starts.
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    local = col.ray_address is None
+    if local:
+        _single_machine_ray()
+        if os.environ.get("RAY_AUTH_MODE", "").strip().lower() == "disabled":
+            log.warning("RAY_AUTH_MODE=disabled: the local Ray instance accepts requests "
+                        "without Ray's token (any local user can reach 127.0.0.1)")
+    if not _log_to_driver():
+        logging.getLogger("ray").setLevel(logging.WARNING)
     ray.init(**ray_init_kwargs(col))
-    return col.ray_address is None
+    if local:
+        node = ray.util.get_node_ip_address()
+        if node != LOOPBACK:
+            log.warning("the local Ray instance's node address is %s, not %s: its servers "
+                        "may listen beyond loopback (docs/scaling.md, Security)", node, LOOPBACK)
+    return local
 
 
 def _check_resources(col: CollectorConfig) -> None:
@@ -149,10 +269,35 @@ class CrampRayCollector(RayCollector):
             raise self._silent_error(list(pending.values()))
         return ready[0], pending.pop(ready[0])
 
+    def _check_workers_alive(self) -> None:
+        """Every actor answers (Ray's built-in ``__ray_ready__``) within ``timeout_s``, else
+        :class:`CollectorWorkerError` names it. Run before the first weight publication, whose
+        gloo rendezvous would otherwise wait 60 s for an actor that died (e.g. during
+        pretraining) and end in ``DistStoreError``."""
+        import ray
+
+        workers = self.remote_collectors
+        refs = {w.__ray_ready__.remote(): i for i, w in enumerate(workers)}
+        ready, silent = ray.wait(list(refs), num_returns=len(refs), timeout=self.timeout_s)
+        for ref in ready:
+            self._fetch(ref, refs[ref])
+        if silent:
+            raise self._silent_error([refs[r] for r in silent])
+
+    def _first_weights(self) -> None:
+        self._check_workers_alive()
+        scope = _loopback_rendezvous() if self.owns_ray else contextlib.nullcontext()
+        try:
+            with scope:
+                self.update_policy_weights_()
+        except Exception as err:  # a worker that died in between: name it when we can
+            self._check_workers_alive()
+            raise err
+
     # -- iteration ------------------------------------------------------------------------
     def iterator(self) -> Iterator[TensorDictBase]:
         if not self._weight_sync_initialized:
-            self.update_policy_weights_()
+            self._first_weights()
         workers = self.remote_collectors
         if self._sync:
             while True:
@@ -201,7 +346,9 @@ def build_ray_collector(
     owns = start_ray(col)
     try:
         _check_resources(col)
-        threads = max(1, int(col.worker_num_cpus))
+        from cramp.training.collectors import worker_threads
+
+        threads = worker_threads(col)
         remote = {
             "num_cpus": col.worker_num_cpus,
             "num_gpus": col.worker_num_gpus,
