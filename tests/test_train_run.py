@@ -160,12 +160,14 @@ def test_interrupted_and_resumed_run_matches_uninterrupted(tmp_path: Path) -> No
 
 @pytest.mark.slow
 def test_killed_worker_ends_the_run_with_a_named_error(tmp_path: Path) -> None:
+    # No pretraining and no evaluation: the test is about the failure path, and a start-up
+    # that takes minutes on a loaded machine would only make it time out before the kill.
     proc = _train(
         tmp_path, "experiment=smoke", "expert=none", "collector=sync",
         "collector.num_workers=2", "collector.envs_per_worker=2", "collector.steps_per_batch=8",
-        "total_frames=0",
+        "total_frames=0", "pretrain.episodes=0", "eval.every_iterations=0",
     )
-    _wait_for(_frames_checkpointed(tmp_path, 32), 120, proc)
+    _wait_for(_frames_checkpointed(tmp_path, 32), 300, proc)
     before = ckpt.load(tmp_path / "checkpoints" / "latest.pt")
     workers = [
         pid for pid in _children(proc.pid)
@@ -176,9 +178,12 @@ def test_killed_worker_ends_the_run_with_a_named_error(tmp_path: Path) -> None:
     os.kill(workers[0], signal.SIGKILL)
     killed_at = time.monotonic()
     out, err = proc.communicate(timeout=60)
-    assert time.monotonic() - killed_at < 15
+    elapsed = time.monotonic() - killed_at
+    print(f"killed worker -> learner exit: {elapsed:.1f} s")
+    assert elapsed < 15, (elapsed, err[-2000:])
     assert proc.returncode == 3, err
     assert "collector worker" in err and "died" in err
+    assert "Traceback" not in err, err[-3000:]
     after = ckpt.load_latest_valid(tmp_path / "checkpoints")
     assert after is not None
     assert after.payload["counters"]["frames"] >= before["counters"]["frames"]

@@ -6,12 +6,16 @@ key is a command-line override, e.g. ``python -m cramp.evaluate suite=table1 pla
 or ``planner=[policy,lacam] checkpoint=outputs/run/checkpoints/latest.pt render=2``. Outputs
 go to ``out`` (default ``eval/<suite>/<date_time>``). See docs/evaluation.md.
 
-Exit status: 0 done; 2 invalid configuration (every problem listed).
+Exit status: 0 done; 2 a user error: an invalid command line or configuration (every problem
+listed, one line each: unknown keys with the known ones, with or without ``+``, bad values, a
+missing or unusable ``checkpoint=``), no traceback.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import hydra
@@ -51,28 +55,123 @@ def build_config(raw: dict[str, Any]) -> Any:
     )
 
 
+def known_keys() -> dict[str, Any]:
+    """The keys of ``conf/evaluate/evaluate.yaml`` (the suite blocks with their own keys)."""
+    import yaml
+
+    text = (Path(config_dir("evaluate")) / "evaluate.yaml").read_text(encoding="utf-8")
+    tree = yaml.safe_load(text)
+    return {key: value for key, value in tree.items() if key != "hydra"}
+
+
+def unknown_key_problems(raw: dict[str, Any]) -> list[str]:
+    """One line per key of ``raw`` that ``evaluate.yaml`` does not have, listing the known ones
+    (Hydra accepts any ``+key=value``)."""
+    known = known_keys()
+    out = []
+    for key in sorted(k for k in raw if k != "hydra"):
+        if key not in known:
+            out.append(f"{key}: unknown key (known keys: {', '.join(sorted(known))})")
+        elif isinstance(known[key], dict) and isinstance(raw[key], dict):
+            inner = known[key]
+            for sub in sorted(set(raw[key]) - set(inner)):
+                out.append(f"{key}.{sub}: unknown key (known keys of {key}: "
+                           f"{', '.join(sorted(inner))})")
+    return out
+
+
+def checkpoint_problems(config: Any) -> list[str]:
+    """``planner=policy`` needs a checkpoint that loads (the shipped policy when null)."""
+    if "policy" not in config.planners:
+        return []
+    if isinstance(config.checkpoint, str) and not config.checkpoint.strip():
+        return []  # reported by EvaluationConfig.problems
+    from cramp.policy.checkpoint import CheckpointError
+    from cramp.policy.loading import load_policy
+
+    try:
+        load_policy(config.checkpoint, 1)
+    except (CheckpointError, OSError, ValueError) as err:
+        where = "checkpoint" if config.checkpoint is not None else "checkpoint (null: shipped)"
+        return [f"{where}: {str(err).strip().splitlines()[0]}"]
+    return []
+
+
+def evaluation_problems(raw: dict[str, Any]) -> list[str]:
+    """Every problem of a composed evaluation config (a plain dict), one line each."""
+    problems = unknown_key_problems(raw)
+    try:
+        config = build_config(raw)
+    except (TypeError, ValueError) as err:
+        return [*problems, str(err)]
+    # Loading the checkpoint needs torch (seconds), but a user fixing one problem at a time
+    # would otherwise meet a bad checkpoint= only after every other problem was fixed.
+    return problems + config.problems() + checkpoint_problems(config)
+
+
+def _refuse(problems: Sequence[str]) -> None:
+    print("invalid evaluation config:\n  - " + "\n  - ".join(problems), file=sys.stderr,
+          flush=True)
+    sys.exit(EXIT_CONFIG)
+
+
+def _check_composed(composed: Any) -> list[str]:
+    return evaluation_problems(OmegaConf.to_container(composed, resolve=False))
+
+
+def _use_inference_threads() -> None:
+    """One torch thread for this process (and each planner worker) unless
+    ``CRAMP_TORCH_THREADS`` says otherwise: intra-op threads only slow the small policy steps
+    down, badly so on a busy machine (:mod:`cramp.policy.threads`)."""
+    import torch
+
+    from cramp.policy.threads import inference_threads
+
+    try:
+        torch.set_num_threads(inference_threads())
+    except ValueError as err:
+        _refuse([str(err)])
+
+
 @hydra.main(config_path=config_dir("evaluate"), config_name="evaluate", version_base="1.3")
 def main(raw: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
     from cramp.evaluation.runner import evaluate, write_outputs
+    from cramp.policy.checkpoint import CheckpointError
 
     plain = OmegaConf.to_container(raw, resolve=True)
-    config = build_config(plain)
-    problems = config.problems()
+    problems = evaluation_problems(plain)
     if problems:
-        print("invalid evaluation config:\n  - " + "\n  - ".join(problems), file=sys.stderr)
-        sys.exit(EXIT_CONFIG)
+        _refuse(problems)
+    config = build_config(plain)
+    _use_inference_threads()
     try:
         result = evaluate(config)
-    except (ValueError, FileNotFoundError) as error:
-        print(f"error: {error}", file=sys.stderr)
+    except (ValueError, OSError, CheckpointError) as error:
+        print(f"error: {str(error).strip().splitlines()[0]}", file=sys.stderr, flush=True)
         sys.exit(EXIT_CONFIG)
     out = HydraConfig.get().runtime.output_dir
     written = write_outputs(result, out)
+    if config.limit is not None:
+        from cramp.evaluation.report import mark_quick_look
+
+        mark_quick_look(written["dir"])
     print(f"wrote {written['dir']}: episodes.jsonl, episodes.csv, summary.csv, table.md, "
           f"{len(written['plots'])} plots, {len(written['renders'])} renders")
 
 
-if __name__ == "__main__":
+def cli(argv: Sequence[str] | None = None) -> None:
+    """The command line: refuse a bad command line with every problem at once (exit 2),
+    then run `main` under Hydra."""
+    from cramp.evaluation.config import override_problems
+
+    args = sys.argv[1:] if argv is None else list(argv)
+    problems = override_problems(config_dir("evaluate"), "evaluate", args, _check_composed)
+    if problems:
+        _refuse(problems)
     main()
+
+
+if __name__ == "__main__":
+    cli()

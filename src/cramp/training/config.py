@@ -189,6 +189,20 @@ class CollectorConfig:
         if not _is_number(self.timeout_s) or self.timeout_s <= 0:
             out.append(f"timeout_s must be > 0, got {self.timeout_s!r}")
         out.extend(self._scale_out_problems())
+        out.extend(self._extra_problems())
+        return out
+
+    def _extra_problems(self) -> list[str]:
+        """The optional packages a collector needs (pyproject's extras), checked without
+        importing them: a missing one is a config error naming the extra, not a traceback."""
+        out = []
+        if self.kind == "ray" and _module_missing("ray"):
+            out.append("kind=ray needs Ray, which is not installed: pip install 'cramp[ray]'")
+        if self.kind == "distributed" and self.dist_launcher == "submitit" and _module_missing(
+            "submitit"
+        ):
+            out.append("dist_launcher=submitit needs submitit, which is not installed: "
+                       "pip install 'cramp[slurm]'")
         return out
 
     def _scale_out_problems(self) -> list[str]:
@@ -599,6 +613,16 @@ def loss_config_class() -> type:
 
 # --------------------------------------------------------------------------------------------
 # Conversion of a plain mapping into the dataclasses, collecting every problem.
+
+
+def _module_missing(name: str) -> bool:
+    """Whether the top-level module ``name`` cannot be imported (not installed)."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(name) is None
+    except (ImportError, ValueError):
+        return True
 
 
 def _is_int(value: Any) -> bool:
