@@ -15,7 +15,7 @@ from cramp.policy import Execution
 def test_the_set_is_fixed_and_drawn_in_the_documented_order():
     sets = V.validation_sets()
     assert [(s.num_agents, s.density) for s in sets] == [
-        (a, d) for a in (8, 16, 32) for d in (0.1, 0.2, 0.3)]
+        (a, d) for a in (8, 16, 32) for d in (0.1, 0.2, 0.3)] + [(64, 0.0), (64, 0.1), (64, 0.2)]
     rng = np.random.default_rng(20261217)
     first = [random_instance(20, 0.1, 8, rng) for _ in range(16)]
     for got, want in zip(sets[0].instances, first, strict=True):

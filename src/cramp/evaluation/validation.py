@@ -2,7 +2,9 @@
 
 Never the benchmark sets (they are for evaluation only): fresh random 20x20 instances from
 :func:`cramp.instances.random_instance` with one fixed seed, 16 per cell for 8 / 16 / 32
-agents at obstacle densities 0.1 / 0.2 / 0.3 (the Table I region where policies differ), under
+agents at obstacle densities 0.1 / 0.2 / 0.3 (the Table I region where policies differ), then
+64 agents at densities 0 / 0.1 / 0.2 (Table I's large-team row, where step 5 regressed unseen;
+drawn after the first nine so those stay the instances earlier results used), under
 the paper's protocol (priority collisions, 256 steps). Weights are compared by the number of
 solved instances under the execution they will be shipped with::
 
@@ -34,24 +36,27 @@ __all__ = ["VALIDATION_SEED", "ValidationRow", "main", "validation_sets", "valid
 VALIDATION_SEED = 20261217
 TEAMS = (8, 16, 32)
 DENSITIES = (0.1, 0.2, 0.3)
+# Cells drawn after the TEAMS x DENSITIES grid (appended, so the first nine are unchanged).
+LARGE_TEAM_CELLS = ((64, 0.0), (64, 0.1), (64, 0.2))
 PER_CELL = 16
 SIZE = 20
 MAX_STEPS = 256
 
 
 def validation_sets(seed: int = VALIDATION_SEED, per_cell: int = PER_CELL) -> list[InstanceSet]:
-    """The nine cells, drawn from one generator in a fixed order (teams outer, densities
-    inner), so the set is the same on every machine and in every run."""
+    """The twelve cells, drawn from one generator in a fixed order (teams outer, densities
+    inner, then ``LARGE_TEAM_CELLS``), so the set is the same on every machine and in every
+    run."""
     rng = np.random.default_rng(seed)
     out = []
-    for agents in TEAMS:
-        for density in DENSITIES:
-            instances = [random_instance(SIZE, density, agents, rng) for _ in range(per_cell)]
-            out.append(InstanceSet(
-                suite="validation", name=f"{agents}a_d{density}", num_agents=agents, size=SIZE,
-                density=density, max_steps=MAX_STEPS, collision_system="priority",
-                instances=instances,
-            ))
+    cells = [(a, d) for a in TEAMS for d in DENSITIES] + list(LARGE_TEAM_CELLS)
+    for agents, density in cells:
+        instances = [random_instance(SIZE, density, agents, rng) for _ in range(per_cell)]
+        out.append(InstanceSet(
+            suite="validation", name=f"{agents}a_d{density}", num_agents=agents, size=SIZE,
+            density=density, max_steps=MAX_STEPS, collision_system="priority",
+            instances=instances,
+        ))
     return out
 
 
@@ -72,8 +77,11 @@ class ValidationRow:
     def line(self) -> str:
         cells = " ".join(f"{100 * s / self.per_cell:4.0f}" for s in self.successes)
         count = self.per_cell * len(self.successes)
+        nine = len(TEAMS) * len(DENSITIES)
+        first = (f" (first {nine} cells {sum(self.successes[:nine])}/{self.per_cell * nine})"
+                 if len(self.successes) > nine else "")
         return (f"{self.checkpoint:32s} {self.execution:22s} {cells} | "
-                f"{self.total}/{count} ({self.seconds:.0f} s)")
+                f"{self.total}/{count}{first} ({self.seconds:.0f} s)")
 
 
 def validate_checkpoint(checkpoint: str | None, execution: Execution,
