@@ -17,7 +17,7 @@ from cramp.objectives import LossConfig
 from cramp.objectives.imitation import RANKING_TEMPERATURE, ImitationLoss, cost_to_go_ranking
 from cramp.objectives.loss import EXPERT_ACTION
 from cramp.training import pretrain as P
-from cramp.training.config import TrainEnvConfig, build_config
+from cramp.training.config import ConfigError, TrainEnvConfig, build_config
 
 DELTAS = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))
 TINY8 = ModelConfig(conv_channels=(8, 16), goal_embedding=4, feature_dim=32, lstm_hidden=32,
@@ -76,6 +76,14 @@ def test_ranking_share_is_validated():
         LossConfig(imitation_ranking=1.0).validate()
     with pytest.raises(ValueError, match="imitation_ranking"):
         LossConfig(imitation_ranking=-0.1).validate()
+
+
+def test_a_run_with_ranking_but_no_cost_to_go_channels_is_refused_at_start():
+    with pytest.raises(ConfigError, match="imitation_ranking=0.05 needs env.heuristic_channels"):
+        build_config({"loss": {"imitation_ranking": 0.05}})
+    cfg = build_config({"loss": {"imitation_ranking": 0.05}, "env": {"heuristic_channels": True},
+                        "model": {"observation_channels": 8}})
+    assert cfg.loss.imitation_ranking == 0.05
 
 
 def _corrections_batch(modules, env_cfg):

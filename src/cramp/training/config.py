@@ -769,6 +769,13 @@ def config_problems(cfg: TrainConfig) -> list[str]:
                 "(minibatches are groups of whole sequences)"
             )
     out.extend(_observation_channel_problems(cfg))
+    share = getattr(cfg.loss, "imitation_ranking", 0.0)
+    if (_is_number(share) and share > 0 and isinstance(cfg.env.heuristic_channels, bool)
+            and not cfg.env.heuristic_channels):
+        # The ranking target is read off the cost-to-go channels; without them the loss would
+        # fail at its first batch, minutes into a run.
+        out.append(f"loss.imitation_ranking={share!r} needs env.heuristic_channels=true "
+                   "(the target ranks actions by the cost-to-go channels)")
     if cfg.optim.lr_schedule != "constant" and cfg.total_frames == 0:
         out.append(f"optim.lr_schedule={cfg.optim.lr_schedule!r} needs total_frames > 0")
     ev = cfg.eval
