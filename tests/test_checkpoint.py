@@ -144,7 +144,9 @@ def test_kill_during_write_keeps_previous(tmp_path: Path) -> None:
         ckpt.save(d, {{"w": torch.zeros(1000)}}, frames=2, keep_last=1)
         """
     )
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
+    # The limit only guards against a hang: importing torch in the child took over 60 s with
+    # both cores busy.
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=600)
     assert proc.returncode == -9, proc.stderr.decode()
     got = ckpt.load_latest_valid(tmp_path)
     assert got is not None

@@ -33,6 +33,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "CheckpointError",
     "LoadedCheckpoint",
+    "checkpoint_candidates",
     "exported_summary",
     "load",
     "load_latest_valid",
@@ -166,18 +167,22 @@ def load(path: Path) -> dict[str, Any]:
     return body
 
 
+def checkpoint_candidates(directory: Path) -> list[Path]:
+    """The checkpoint files of ``directory`` in the order a resume tries them: ``latest.pt``
+    (when present), then ``ckpt-*.pt`` newest first."""
+    latest = directory / LATEST_NAME
+    candidates = [latest] if latest.exists() else []
+    candidates.extend(path for _, path in step_checkpoints(directory))
+    return candidates
+
+
 def load_latest_valid(directory: Path) -> LoadedCheckpoint | None:
     """The newest checkpoint in ``directory`` that verifies, or None when there is none.
 
     ``latest.pt`` is tried first, then ``ckpt-*.pt`` newest first; every file that fails is
     reported with a warning naming it and the reason, and the next older one is tried.
     """
-    directory = Path(directory)
-    candidates: list[Path] = []
-    latest = directory / LATEST_NAME
-    if latest.exists():
-        candidates.append(latest)
-    candidates.extend(path for _, path in step_checkpoints(directory))
+    candidates = checkpoint_candidates(Path(directory))
     seen: set[tuple[int, int]] = set()
     for path in candidates:
         try:

@@ -32,6 +32,7 @@ from cramp.policy.checkpoint import (
     SCHEMA_VERSION,
     CheckpointError,
     LoadedCheckpoint,
+    checkpoint_candidates,
     load,
     payload_digest,
     sealed,
@@ -188,11 +189,7 @@ def load_latest_valid(
     :func:`cramp.policy.checkpoint.load_latest_valid`.
     """
     directory = Path(directory)
-    candidates: list[Path] = []
-    latest = directory / LATEST_NAME
-    if latest.exists():
-        candidates.append(latest)
-    candidates.extend(path for _, path in step_checkpoints(directory))
+    candidates = checkpoint_candidates(directory)
     bad: dict[tuple[int, int], Path] = {}
     for path in candidates:
         try:
