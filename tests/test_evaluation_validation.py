@@ -27,9 +27,18 @@ def test_the_set_is_fixed_and_drawn_in_the_documented_order():
 
 
 def test_the_set_shares_no_map_with_the_table1_benchmark():
-    grids = {i.grid.tobytes() for s in V.validation_sets() for i in s.instances}
+    # Every density-0 map is the same empty grid, so those cells are compared as instances
+    # (map, starts and goals); the others by map alone.
+    sets = V.validation_sets()
+    grids = {i.grid.tobytes() for s in sets if s.density > 0 for i in s.instances}
+    instances = {(i.grid.tobytes(), i.starts.tobytes(), i.goals.tobytes())
+                 for s in sets for i in s.instances}
+    assert any(s.density == 0 for s in sets)
     for bench in build_suite("table1"):
-        assert not any(i.grid.tobytes() in grids for i in bench.instances)
+        for i in bench.instances:
+            assert (i.grid.tobytes(), i.starts.tobytes(), i.goals.tobytes()) not in instances
+            if bench.density > 0:
+                assert i.grid.tobytes() not in grids
 
 
 def test_a_checkpoint_is_scored_per_cell(capsys):

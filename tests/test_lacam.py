@@ -159,10 +159,12 @@ def test_time_limit_is_honoured() -> None:
     starts = np.concatenate([open_cells[picks[0]], [[41, 0], [41, 9]]])
     goals = np.concatenate([open_cells[picks[1]], [[41, 9], [41, 0]]])
     instance = SimpleNamespace(grid=grid, starts=starts, goals=goals)
-    paths, stats = plan(instance, time_limit=0.05)
+    # 0.3 s, not less: with both cores shared by four processes the per-agent precomputation
+    # alone took a 0.05 s limit, so no iteration ran and the test said nothing about the search.
+    paths, stats = plan(instance, time_limit=0.3)
     assert paths is None
     assert stats["reason"] == "timeout"
-    assert stats["runtime_s"] < 0.05 + 0.25
+    assert stats["runtime_s"] < 0.3 + 0.25
     assert stats["iterations"] > 0
 
 

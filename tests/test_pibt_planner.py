@@ -114,13 +114,17 @@ def test_time_limit_is_honoured() -> None:
     # PIBT without search never solves this crowded instance (agents circle): only the clock
     # can stop it.
     instance = load_pico_set("64_agents_20_size_0.3_density")[0]
+    # 0.3 s: under load a 0.05 s limit could pass before the first step (steps 0). The first
+    # call compiles the kernels before its clock starts; this test times from outside, so it
+    # compiles them first.
+    plan(instance, time_limit=0.3, max_steps=1)
     began = time.perf_counter()
-    paths, info = plan(instance, time_limit=0.05, max_steps=1_000_000)
+    paths, info = plan(instance, time_limit=0.3, max_steps=1_000_000)
     elapsed = time.perf_counter() - began
     assert info["status"] == "timeout" and not info["success"]
     assert 0 < info["steps"] < 1_000_000
     assert paths.shape[0] == info["steps"] + 1
-    assert elapsed < 0.05 + 0.25
+    assert elapsed < 0.3 + 0.25
     report = validate(instance, paths, require_goals=False)
     assert report.ok, str(report)
 
