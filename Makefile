@@ -17,6 +17,9 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev,ray,slurm]"
 	touch $@
 
+# Ctrl-C: the trainer writes its final checkpoint and exits 0, but GNU make received the same
+# SIGINT and re-raises it on itself once the recipe has ended, so `make run` reports 130.
+# `$(PY) -m cramp.train` run directly returns 0. CRAMP_QUIET=1 make run: warnings/errors only.
 run: $(VENV)/.installed
 	$(PY) -m cramp.train
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 import pytest
@@ -362,7 +363,7 @@ def _trainer(tmp_path, name, **overrides):
     return Trainer(cfg, tmp_path / name)
 
 
-def test_init_from_loads_the_weights_only(tmp_path, capsys):
+def test_init_from_loads_the_weights_only(tmp_path, caplog, monkeypatch):
     from cramp.training.export import export_policy
 
     source = _trainer(tmp_path, "source")
@@ -374,8 +375,14 @@ def test_init_from_loads_the_weights_only(tmp_path, capsys):
     wanted = {k: v.clone() for k, v in source.modules.network.state_dict().items()}
 
     fresh = _trainer(tmp_path, "fresh", init_from=str(tmp_path / "source"))
-    fresh._setup()
-    assert "pretrain.init_from: loaded model weights from" in capsys.readouterr().out
+    # A library message of the cramp.training.loop logger (an entry point's setup_logging may
+    # have stopped "cramp" propagating to the root, where caplog listens).
+    monkeypatch.setattr(logging.getLogger("cramp"), "propagate", True)
+    with caplog.at_level(logging.INFO, logger="cramp"):
+        fresh._setup()
+    assert any(r.name == "cramp.training.loop" and
+               "pretrain.init_from: loaded model weights from" in r.getMessage()
+               for r in caplog.records)
     got = fresh.modules.network.state_dict()
     assert all(torch.equal(got[k], v) for k, v in wanted.items())
     # The loss module trains the same tensors, and the optimizer starts fresh.
@@ -447,7 +454,8 @@ def test_corrections_do_not_plan_for_finished_episodes(monkeypatch):
     near = Instance(grid, [(0, 0), (2, 0), (4, 0)], [(0, 1), (2, 1), (4, 1)])
     far = Instance(grid, [(0, 0), (2, 0), (4, 0)], [(7, 7), (6, 7), (5, 7)])
     queue = [near, far, far]
-    monkeypatch.setattr("cramp.instances.random_instance", lambda *args: queue.pop(0))
+    # pretrain.py imports these names at module level: patch them where it looks them up.
+    monkeypatch.setattr(P, "random_instance", lambda *args: queue.pop(0))
     calls = []
     real = experts.demonstration
 
@@ -455,7 +463,7 @@ def test_corrections_do_not_plan_for_finished_episodes(monkeypatch):
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(experts, "demonstration", counting)
+    monkeypatch.setattr(P, "demonstration", counting)
 
     def greedy(td):
         td.set(("agents", "action"), goal_greedy_policy(td))
@@ -487,7 +495,7 @@ def test_fallback_labeller_answers_where_the_planner_does_not(monkeypatch):
             return TimedOut()
         return real(instance, planner=planner, **kwargs)
 
-    monkeypatch.setattr(experts, "demonstration", odrmstar_times_out)
+    monkeypatch.setattr(P, "demonstration", odrmstar_times_out)  # as pretrain.py imports it
     rng = np.random.default_rng(3)
     instances = [random_instance(10, 0.2, 6, rng) for _ in range(3)]
     goals_done = Instance(instances[0].grid, instances[0].goals, instances[0].goals)

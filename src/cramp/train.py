@@ -3,6 +3,8 @@
 Hydra composes ``conf/config.yaml`` (packaged as ``cramp/conf`` in wheels); the run directory
 is ``hydra.run.dir`` (printed first) and checkpoints go to ``<run dir>/checkpoints/``
 (``latest.pt`` is the newest valid one). SIGINT/SIGTERM write a final checkpoint and exit 0.
+Progress bars go to stderr on a terminal, headline and library lines through the ``cramp``
+loggers; ``CRAMP_QUIET=1`` leaves only warnings and errors (:mod:`cramp.training.console`).
 See docs/training.md.
 
 Exit status: 0 finished or stopped cleanly; 2 a user error: an invalid command line or config
@@ -91,12 +93,15 @@ def _refuse(problems: Sequence[str]) -> None:
 
 
 def _log_warnings() -> None:
-    """Python warnings (e.g. "no valid checkpoint, starting fresh") go to the ``cramp`` logger
-    as one line each, without the source line ``warnings`` would print under them."""
-    import logging
+    """The console of a run (:mod:`cramp.training.console`): the ``cramp`` loggers print plain
+    lines (INFO and up; WARNING and up with ``CRAMP_QUIET=1``) and Python warnings (e.g. "no
+    valid checkpoint, starting fresh") go to the ``cramp`` logger as one line each, without
+    the source line ``warnings`` would print under them."""
     import warnings
 
-    log = logging.getLogger("cramp")
+    from cramp.training.console import setup_logging
+
+    log = setup_logging()
 
     def show(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ARG001
         text = str(message)
@@ -135,10 +140,12 @@ def main(raw: DictConfig) -> int:
     from cramp.policy.checkpoint import CheckpointError
     from cramp.training.collectors import CollectorWorkerError, apply_learner_threads
     from cramp.training.config import ConfigError, build_config
+    from cramp.training.console import quiet_requested
     from cramp.training.loop import run_training
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    print(f"run directory: {run_dir}", flush=True)
+    if not quiet_requested():
+        print(f"run directory: {run_dir}", flush=True)
     _log_warnings()
     problems = _raw_problems(raw, run_dir)
     if problems:

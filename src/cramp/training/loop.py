@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import signal
 import time
@@ -51,17 +52,26 @@ from cramp.training.config import (
     flatten,
     to_plain_dict,
 )
+from cramp.training.console import Console
 from cramp.training.curriculum_feedback import CurriculumFeedback
 from cramp.training.curriculum_feedback import csv_columns as curriculum_csv_columns
 from cramp.training.demonstrations import with_expert_override
 from cramp.training.environment import CurriculumEnvConfig, make_training_env
-from cramp.training.metrics import MetricsWriter, batch_metrics, console_line, tensor_stats
+from cramp.training.metrics import (
+    MetricsWriter,
+    batch_metrics,
+    console_numbers,
+    console_text,
+    tensor_stats,
+)
 from cramp.training.objective import build_objective, total_loss
 from cramp.training.preemption import hand_over, requeue_signal
 from cramp.training.pretrain import run_pretraining
 from cramp.training.pretrain_resume import PretrainProgress
 from cramp.training.provenance import collection_metrics
 from cramp.training.rng import capture_rng_state, restore_rng_state, seed_everything
+
+log = logging.getLogger(__name__)
 
 EXIT_OK = 0
 
@@ -156,6 +166,8 @@ class Trainer:
         self.pretrain_progress: PretrainProgress | None = None
         # Curriculum (Paper III-G), when the ``curriculum`` group is set; built in _setup.
         self.curriculum: CurriculumFeedback | None = None
+        # Bars and headline lines (cramp.training.console): logger.console_every, CRAMP_QUIET.
+        self.console = Console(cfg.logger.console_every)
 
     # -- setup --------------------------------------------------------------------------------
     def _setup(self) -> dict[str, Any] | None:
@@ -217,8 +229,8 @@ class Trainer:
         self.modules.network.load_state_dict(weights)
         counters = payload.get("counters") or payload.get("provenance") or {}
         frames = counters.get("frames")
-        print(f"pretrain.init_from: loaded model weights from {path}"
-              + (f" ({frames} frames)" if frames is not None else ""), flush=True)
+        log.info("pretrain.init_from: loaded model weights from %s%s", path,
+                 f" ({frames} frames)" if frames is not None else "")
 
     def _load(self, loaded: ckpt.LoadedCheckpoint) -> None:
         payload = loaded.payload
@@ -253,7 +265,8 @@ class Trainer:
                 problems = progress.setting_changes(_plain_pretrain(self.cfg))
                 if problems:
                     raise ConfigError(problems)
-        print(f"resumed from {loaded.path} (iteration {self.iteration}, frames {self.frames})")
+        log.info("resumed from %s (iteration %d, frames %d)", loaded.path, self.iteration,
+                 self.frames)
 
     # -- checkpoints ----------------------------------------------------------------------------
     def save_checkpoint(self, reason: str) -> Path:
@@ -367,7 +380,7 @@ class Trainer:
         run_pretraining(self.cfg, self.modules, self.run_dir, evaluate, write_row,
                         lambda: stop.reason is not None,
                         seed=derive_seed(self.cfg.seed, "pretrain"), resume=resume,
-                        checkpoint=checkpoint)
+                        checkpoint=checkpoint, console=self.console)
         self.wall_s = start_wall + (time.monotonic() - start)
 
     # -- the run --------------------------------------------------------------------------------
@@ -405,6 +418,8 @@ class Trainer:
         start_wall = self.wall_s
         last_ckpt_time = time.monotonic()
         iterator = iter(collector)
+        rl_bar = None
+        shown: dict[str, float] = {}
         try:
             progress = self.pretrain_progress
             continuing = progress is not None and not progress.finished
@@ -414,8 +429,10 @@ class Trainer:
                 if stop.reason is not None or cfg.pretrain.only:
                     reason = stop.reason or "pretrain_only"
                     self.save_checkpoint(reason)
-                    print(f"stopping ({reason}); checkpoint {self.last_checkpoint}")
+                    log.info("stopping (%s); checkpoint %s", reason, self.last_checkpoint)
                     return EXIT_OK
+            rl_bar = self.console.bar("RL", total=cfg.total_frames or None, unit="frame",
+                                      initial=min(self.frames, cfg.total_frames or self.frames))
             while True:
                 if cfg.collector.kind == "single" and cfg.collector.reset_each_batch:
                     collector.env.set_seed(derive_seed(cfg.seed, "batch", self.iteration))
@@ -429,7 +446,8 @@ class Trainer:
                     # of the job) also stops the workers: the batch in flight is lost, the last
                     # update is complete, so this is still a clean stop.
                     self.save_checkpoint(stop.reason)
-                    print(f"stopping ({stop.reason}); checkpoint {self.last_checkpoint}")
+                    log.info("stopping (%s); checkpoint %s", stop.reason,
+                             self.last_checkpoint)
                     break
                 t1 = time.monotonic()
                 row = self.update(batch)
@@ -455,8 +473,10 @@ class Trainer:
                 if self.eval_env is not None and self.iteration % cfg.eval.every_iterations == 0:
                     row.update(self.evaluate())
                 writer.write(row, self.frames)
-                if cfg.logger.console_every and self.iteration % cfg.logger.console_every == 0:
-                    console_line(row)
+                shown.update(console_numbers(row))
+                rl_bar.describe(f"RL it {self.iteration}")
+                rl_bar.advance(frames, **shown)
+                self.console.iteration_line(log, self.iteration, "%s", console_text(row))
                 done_reason = self._stop_reason(stop, start)
                 due = (
                     self.iteration % cfg.checkpoint.every_iterations == 0
@@ -466,9 +486,11 @@ class Trainer:
                     self.save_checkpoint(done_reason or "periodic")
                     last_ckpt_time = time.monotonic()
                 if done_reason is not None:
-                    print(f"stopping ({done_reason}); checkpoint {self.last_checkpoint}")
+                    log.info("stopping (%s); checkpoint %s", done_reason, self.last_checkpoint)
                     break
         finally:
+            if rl_bar is not None:
+                rl_bar.close()
             stop.restore()
             writer.close()
             try:

@@ -1,4 +1,4 @@
-"""Training metrics: batch statistics, tensorboard + CSV writers, console progress line.
+"""Training metrics: batch statistics, tensorboard + CSV writers, the console headline line.
 
 Metric names (tensorboard tags and CSV columns) are documented in docs/training.md, "Logged
 metrics" (held equal to what a run writes by tests/test_failure_metrics_docs.py).
@@ -7,9 +7,9 @@ metrics" (held equal to what a run writes by tests/test_failure_metrics_docs.py)
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import os
-import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TextIO
@@ -18,6 +18,8 @@ import torch
 from tensordict import TensorDictBase
 
 from cramp.envs.config import REWARD_TERMS
+
+log = logging.getLogger(__name__)
 
 GROUP = "agents"
 
@@ -98,9 +100,9 @@ class MetricsWriter:
             dropped = drop_rows_from(self._csv_path, row)
             self._open(append=True)
             if dropped:
-                print(f"metrics.csv: dropped {dropped} row(s) at or past iteration "
-                      f"{int(row.get('iteration', 0))} written before the resume (the run "
-                      "resumed from an older checkpoint)", flush=True)
+                log.info("metrics.csv: dropped %d row(s) at or past iteration %d written before "
+                         "the resume (the run resumed from an older checkpoint)", dropped,
+                         int(row.get("iteration", 0)))
         if self.tb is not None:
             # Undefined values (a makespan with no success, boosted success with no replay)
             # are logged as NaN, as in metrics.csv: every tag of docs/training.md exists from
@@ -180,24 +182,38 @@ def _adopt_columns(path: Path, columns: list[str]) -> None:
     os.replace(tmp, path)
 
 
-def console_line(row: Mapping[str, float], stream: TextIO = sys.stdout) -> None:
-    """One progress line with the headline numbers."""
+def _fmt(row: Mapping[str, float], key: str, spec: str = ".2f") -> str:
+    value = row.get(key)
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    return format(value, spec)
 
-    def fmt(key: str, spec: str = ".2f") -> str:
-        value = row.get(key)
-        if value is None or (isinstance(value, float) and math.isnan(value)):
-            return "-"
-        return format(value, spec)
 
-    print(
+def console_text(row: Mapping[str, float]) -> str:
+    """The headline line of an RL iteration's row: frames, agent-steps/s, return, success,
+    eval success, demonstration share, loss and learning rate (``-`` where undefined)."""
+    return (
         f"it {int(row['iteration']):5d} | frames {int(row['frames']):9d} | "
-        f"{fmt('time/agent_steps_per_s', '.0f')} agent-steps/s | "
-        f"return {fmt('episode/return')} | success {fmt('episode/success_rate')} | "
-        f"eval {fmt('eval/success_rate')} | demo {fmt('demo/share')} | "
-        f"loss {fmt('loss/total', '.3f')} | lr {fmt('optim/lr', '.1e')}",
-        file=stream,
-        flush=True,
+        f"{_fmt(row, 'time/agent_steps_per_s', '.0f')} agent-steps/s | "
+        f"return {_fmt(row, 'episode/return')} | success {_fmt(row, 'episode/success_rate')} | "
+        f"eval {_fmt(row, 'eval/success_rate')} | demo {_fmt(row, 'demo/share')} | "
+        f"loss {_fmt(row, 'loss/total', '.3f')} | lr {_fmt(row, 'optim/lr', '.1e')}"
     )
+
+
+def console_line(row: Mapping[str, float], logger: logging.Logger | None = None) -> None:
+    """Log :func:`console_text` of ``row`` at INFO (to this module's logger by default)."""
+    (logger or log).info("%s", console_text(row))
+
+
+CONSOLE_NUMBERS = {"return": "episode/return", "success": "episode/success_rate",
+                   "eval": "eval/success_rate", "loss": "loss/total"}
+
+
+def console_numbers(row: Mapping[str, float]) -> dict[str, float]:
+    """The headline numbers of an RL row that it carries (a progress bar keeps the last of
+    each: the held-out ``eval`` comes every ``eval.every_iterations`` only)."""
+    return {name: float(row[key]) for name, key in CONSOLE_NUMBERS.items() if key in row}
 
 
 def tensor_stats(values: Mapping[str, torch.Tensor]) -> dict[str, float]:

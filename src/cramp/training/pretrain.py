@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import logging
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -38,13 +39,16 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from cramp.experts import demonstration
 from cramp.experts.shield import PIBTShield
+from cramp.instances import Instance, random_instance
 from cramp.models import ModelConfig, keys
 from cramp.objectives.imitation import RETURN, STEP_VALID, ImitationLoss
 from cramp.objectives.loss import EXPERT_ACTION
 from cramp.policy import ACTION_ORDER, Execution, acting_policy, shield_for
 from cramp.training.collectors import derive_seed
 from cramp.training.config import TrainEnvConfig
+from cramp.training.console import Console, PhaseBar
 from cramp.training.environment import make_training_env
 from cramp.training.pretrain_resume import (
     PretrainProgress,
@@ -53,6 +57,8 @@ from cramp.training.pretrain_resume import (
     round_path,
     save_round,
 )
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "DemonstrationSet",
@@ -137,6 +143,7 @@ def generate_demonstrations(
     time_limit: float = 5.0,
     inflation: float = 2.0,
     fallback: str | None = None,
+    progress: Callable[[int, int, dict[str, int]], None] | None = None,
 ) -> DemonstrationSet:
     """``episodes`` expert episodes on fresh random instances of ``env_cfg``'s distribution.
 
@@ -145,10 +152,9 @@ def generate_demonstrations(
     episodes by planner. An expert failure, an unreplayable plan or a plan longer than
     ``env_cfg.max_steps`` (a training episode would cut it) is skipped and counted in
     ``meta["failures"]``; generation gives up after ``3 * episodes + 10`` attempts.
+    ``progress`` (when given) is called after every attempt with the episodes kept so far, the
+    failures so far and the kept episodes by planner (a console bar).
     """
-    from cramp.experts import demonstration
-    from cramp.instances import random_instance
-
     if episodes < 1:
         raise ValueError(f"generate_demonstrations: episodes must be >= 1, got {episodes}")
     rng = np.random.default_rng(seed)
@@ -176,9 +182,11 @@ def generate_demonstrations(
             used = fallback
         if not _usable(demo, env_cfg.max_steps):
             failures += 1
-            continue
-        labels[used] += 1
-        kept.append((instance, demo.actions))
+        else:
+            labels[used] += 1
+            kept.append((instance, demo.actions))
+        if progress is not None:
+            progress(len(kept), failures, labels)
     meta = _meta(env_cfg, planner, seed, time_limit, inflation, fallback)
     meta["failures"] = failures
     meta["labels"] = labels
@@ -253,12 +261,14 @@ def obtain_demonstrations(
     inflation: float,
     cache: str | Path | None,
     fallback: str | None = None,
+    progress: Callable[[int, int, dict[str, int]], None] | None = None,
 ) -> tuple[DemonstrationSet, str]:
     """The set from ``cache`` when it was made the same way with at least ``episodes``
     episodes, else a freshly generated one (written to ``cache`` when given).
 
     Returns ``(set, "cache" | "generated")``. A cache made differently raises ``ValueError``
-    naming the differing fields rather than being overwritten.
+    naming the differing fields rather than being overwritten. ``progress``: see
+    :func:`generate_demonstrations` (not called for a set read from the cache).
     """
     wanted = _meta(env_cfg, planner, seed, time_limit, inflation, fallback)
     if cache is not None and Path(cache).is_file():
@@ -273,15 +283,13 @@ def obtain_demonstrations(
         if len(data) >= episodes:
             return data.head(episodes), "cache"
     data = generate_demonstrations(env_cfg, episodes, planner, seed, time_limit, inflation,
-                                   fallback)
+                                   fallback, progress=progress)
     if cache is not None:
         save_demonstrations(data, cache)
     return data, "generated"
 
 
 def _instances(data: DemonstrationSet, index: Sequence[int]) -> list[Any]:
-    from cramp.instances import Instance
-
     return [Instance(data.grids[e], data.starts[e], data.goals[e]) for e in index]
 
 
@@ -429,13 +437,15 @@ def behaviour_cloning(
     seed: int,
     average: WeightAverage | None = None,
     skip_updates: int = 0,
+    on_update: Callable[[dict[str, float]], None] | None = None,
 ) -> dict[str, float]:
     """Up to ``epochs`` shuffled passes over ``batches``; stops early at ``deadline``
     (``time.monotonic()``) or when ``should_stop()``. ``log`` receives one row per epoch;
     ``average`` (when given) is updated after every step. ``skip_updates`` passes over the
     first that many steps of the (seeded) order: an interrupted pass continues where it
-    stopped. Returns the counters ``updates`` (the ones taken here) and ``epochs``
-    (fractional when cut short)."""
+    stopped. ``on_update`` (when given) receives every step's terms as floats (a console
+    bar). Returns the counters ``updates`` (the ones taken here) and ``epochs`` (fractional
+    when cut short)."""
     generator = torch.Generator().manual_seed(seed)
     params = [p for group in optimizer.param_groups for p in group["params"]]
     updates = 0
@@ -463,9 +473,12 @@ def behaviour_cloning(
                 average.update()
             updates += 1
             seen += 1
-            for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach())
-            sums["total"] = sums.get("total", 0.0) + float(total.detach())
+            step = {k: float(v.detach()) for k, v in terms.items()}
+            step["total"] = float(total.detach())
+            for k, v in step.items():
+                sums[k] = sums.get(k, 0.0) + v
+            if on_update is not None:
+                on_update(step)
         done_epochs = epoch + 1.0
         log({"epoch": done_epochs, **{k: v / max(seen, 1) for k, v in sums.items()}})
     return {"updates": updates, "epochs": done_epochs}
@@ -484,9 +497,6 @@ def _expert_first_actions(
     ``counts`` (when given) is incremented per label source: the planner names, ``"on_goal"``
     (everyone on goal: stay) and ``"missing"``. Envs outside ``live`` (bool ``[B]``, default
     all) are not planned for and stay unanswered (and uncounted)."""
-    from cramp.experts import demonstration
-    from cramp.instances import Instance
-
     labels = np.zeros(positions.shape[:2], dtype=np.int64)
     answered = np.zeros(positions.shape[0], dtype=bool)
     tally = counts if counts is not None else {}
@@ -579,8 +589,6 @@ def collect_corrections(
     (``("agents","action_order")``) and the CS-PIBT shield makes its joint action
     collision-free before the env steps, as a shielded policy is executed.
     """
-    from cramp.instances import random_instance
-
     rng = np.random.default_rng(seed)
     instances = [random_instance(env_cfg.size, env_cfg.density, env_cfg.num_agents, rng)
                  for _ in range(num_episodes)]
@@ -646,9 +654,6 @@ def hard_state_demonstrations(
     new episode: that state and the expert's whole plan from it (the plan already computed, so
     its labels are exactly the expert's). Returns None when no episode had such a window.
     """
-    from cramp.experts import demonstration
-    from cramp.instances import Instance
-
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
     positions, live = trace["positions"], trace["live"]
@@ -784,6 +789,7 @@ def run_pretraining(
     seed: int,
     resume: PretrainProgress | None = None,
     checkpoint: Callable[[PretrainProgress], None] | None = None,
+    console: Console | None = None,
 ) -> PhaseReport:
     """The whole offline phase of ``cfg.pretrain`` (a :class:`TrainConfig`) on ``modules``.
 
@@ -801,7 +807,12 @@ def run_pretraining(
     demonstrations, the recorded rounds replayed, the optimizer, weight average and round
     sampler restored, the rest of the budget. The network then holds the trained weights (not
     the average) while the phase runs; the phase leaves the average in it when it finishes.
+
+    ``console`` (default: ``Console()``, :mod:`cramp.training.console`) draws a bar per
+    demonstration component, one for the cloning pass and one over the DAgger rounds, and the
+    headline lines (one per component, after cloning, per round) go to this module's logger.
     """
+    console = console if console is not None else Console()
     pre = cfg.pretrain
     spent = resume.seconds if resume is not None else 0.0
     began = time.monotonic() - spent
@@ -811,21 +822,25 @@ def run_pretraining(
     episodes = 0
     sources = set()
     for comp in components:
-        data, source = obtain_demonstrations(comp.env, comp.episodes, comp.planner, comp.seed,
-                                             pre.time_limit, cfg.expert.inflation, comp.cache,
-                                             _fallback(pre, comp.planner))
+        label = "" if comp.name == "env" else f" [{comp.name}]"
+        with _GenerationProgress(console, f"demonstrations{label}", comp.episodes) as shown:
+            data, source = obtain_demonstrations(comp.env, comp.episodes, comp.planner,
+                                                 comp.seed, pre.time_limit, cfg.expert.inflation,
+                                                 comp.cache, _fallback(pre, comp.planner),
+                                                 progress=shown)
         # Batches of different team sizes share the list: ImitationLoss reduces per batch.
         replayed = replay_demonstrations(data, comp.env, cfg.model, pre.batch_episodes,
                                          cfg.loss.gamma)
         batches.extend(replayed)
         episodes += len(data)
         sources.add(source)
-        label = "" if comp.name == "env" else f" [{comp.name}]"
         by_source = ", ".join(f"{k} {v}" for k, v in (data.meta.get("labels") or {}).items())
-        print(f"pretrain{label}: {len(data)} demonstrations ({source}: {comp.cache}), "
-              f"expert failures {data.meta.get('failures', 0)}"
-              f"{f' (by planner: {by_source})' if by_source else ''}, {len(replayed)} batches, "
-              f"{time.monotonic() - began:.1f} s", flush=True)
+        console.headline(
+            log, "pretrain%s: %d demonstrations (%s: %s), expert failures %s%s, %d batches, "
+            "%.1f s", label, len(data), source, comp.cache, data.meta.get("failures", 0),
+            f" (by planner: {by_source})" if by_source else "", len(replayed),
+            time.monotonic() - began,
+        )
     source = sources.pop() if len(sources) == 1 else "cache+generated"
     round_rng = np.random.default_rng(derive_seed(seed, "round_batches"))
     # The critic regresses on a detached embedding (ImitationLoss.detach_critic): fitted for
@@ -854,16 +869,15 @@ def run_pretraining(
         relabelled_batches = int(resume.counters.get("relabelled_batches", 0))
         for r in range(resume.rounds):
             batches.extend(_recorded_round(run_dir, r, components, cfg))
-        print(f"pretrain: resuming at {resume.stage} (round {resume.rounds}, "
-              f"{resume.updates} updates, {resume.seconds:.0f} s of the budget spent)",
-              flush=True)
+        log.info("pretrain: resuming at %s (round %d, %d updates, %.0f s of the budget spent)",
+                 resume.stage, resume.rounds, resume.updates, resume.seconds)
     last: dict[str, float] = {}
 
     def keep(row: dict[str, float]) -> None:
         last.clear()
         last.update(row)
 
-    def report(stage: str) -> None:
+    def report(stage: str) -> dict[str, float]:
         row = {f"pretrain/{k}": v for k, v in last.items() if k != "epoch"}
         # DAgger labels so far, by source (planner name, on_goal, missing).
         row.update({f"pretrain/labels_{k}": float(v) for k, v in label_counts.items()})
@@ -876,11 +890,14 @@ def run_pretraining(
             with deployed():
                 row.update(evaluate())
         write_row(row)
-        print(f"pretrain {stage}: updates {progress.updates} | imitation "
-              f"{row.get('pretrain/loss_imitation', float('nan')):.3f} | accuracy "
-              f"{row.get('pretrain/accuracy', float('nan')):.3f} | eval "
-              f"{row.get('eval/success_rate', float('nan')):.2f} | "
-              f"{time.monotonic() - began:.0f} s", flush=True)
+        nan = float("nan")
+        console.headline(
+            log, "pretrain %s: updates %d | imitation %.3f | accuracy %.3f | eval %.2f | %.0f s%s",
+            stage, progress.updates, row.get("pretrain/loss_imitation", nan),
+            row.get("pretrain/accuracy", nan), row.get("eval/success_rate", nan),
+            time.monotonic() - began, _labels_text(label_counts),
+        )
+        return row
 
     def save(stage: str, finished: bool = False) -> None:
         progress.stage, progress.finished = stage, finished
@@ -900,19 +917,25 @@ def run_pretraining(
         return should_stop() or (deadline is not None and time.monotonic() >= deadline)
 
     def train(pass_batches: Sequence[TensorDictBase], epochs: int, stop_at: float | None,
-              pass_seed: int) -> bool:
+              pass_seed: int, bar: PhaseBar | None = None) -> bool:
         """One cloning pass or round epoch, continued where a resumed one stopped; True when
-        it ran to its end."""
+        it ran to its end. ``bar`` advances by one per update."""
+        shown = None if bar is None or not bar.enabled else (
+            lambda step: bar.advance(1, imitation=step.get("loss_imitation", float("nan")),
+                                     accuracy=step.get("accuracy", float("nan"))))
         done = behaviour_cloning(loss, optimizer, pass_batches, cfg.model, epochs,
                                  cfg.optim.max_grad_norm, stop_at, should_stop, keep,
-                                 pass_seed, average, skip_updates=progress.updates_in_stage)
+                                 pass_seed, average, skip_updates=progress.updates_in_stage,
+                                 on_update=shown)
         progress.updates += int(done["updates"])
         progress.updates_in_stage += int(done["updates"])
         return done["epochs"] >= epochs
 
     stopped = False
     if progress.stage == "cloning":
-        complete = train(batches, pre.epochs, deadline, seed)
+        with console.bar("cloning", total=pre.epochs * len(batches), unit="update",
+                         initial=progress.updates_in_stage) as bar:
+            complete = train(batches, pre.epochs, deadline, seed, bar)
         if not complete and should_stop():
             save("cloning")
             stopped = True
@@ -920,53 +943,61 @@ def run_pretraining(
             progress.updates_in_stage = 0
             report("cloning")
             save("rounds")
-    while not stopped and progress.rounds < pre.dagger_rounds:
-        rounds = progress.rounds
-        comp = components[rounds % len(components)]
-        if progress.stage == "round":
-            # Resumed inside this round's epoch: its data is among the replayed rounds, and
-            # the sampler's state is the one from before its selection.
-            new_count = int(progress.counters.get("round_new", 0))
-        else:
-            if out_of_time():
-                break
-            played = _play_round(cfg, modules, components, run_dir, seed, rounds, batches,
-                                 deployed, out_of_time, should_stop, label_counts)
-            if played is None:  # stop request mid-round: the round is played again
+    rounds_bar = _rounds_bar(console, pre, progress.rounds, time.monotonic() - began,
+                             enabled=not stopped and progress.rounds < pre.dagger_rounds)
+    with rounds_bar:
+        while not stopped and progress.rounds < pre.dagger_rounds:
+            rounds = progress.rounds
+            comp = components[rounds % len(components)]
+            if progress.stage == "round":
+                # Resumed inside this round's epoch: its data is among the replayed rounds, and
+                # the sampler's state is the one from before its selection.
+                new_count = int(progress.counters.get("round_new", 0))
+            else:
+                if out_of_time():
+                    break
+                rounds_bar.describe(f"DAgger round {rounds + 1}" if len(components) == 1
+                                    else f"DAgger round {rounds + 1} [{comp.name}]")
+                played = _play_round(cfg, modules, components, run_dir, seed, rounds, batches,
+                                     deployed, out_of_time, should_stop, label_counts)
+                if played is None:  # stop request mid-round: the round is played again
+                    stopped = True
+                    break
+                new_count, trace = played
+                extra = _relabel_round(cfg, run_dir, rounds, comp, batches, trace,
+                                       relabelled_batches, out_of_time)
+                new_count += extra["batches"]
+                relabelled_batches += extra["batches"]
+                relabelled += extra["episodes"]
+                progress.rounds = rounds + 1
+                progress.counters["round_new"] = new_count
+                progress.updates_in_stage = 0
+                if deadline is not None:
+                    # Anneal towards the end of the budget: late rounds add few new states,
+                    # and a full step on them makes the greedy policy swing from round to round.
+                    left = max(0.0, (deadline - time.monotonic()) / (pre.max_minutes * 60))
+                    for group in optimizer.param_groups:
+                        group["lr"] = pre.lr * (0.25 + 0.75 * left)
+                save("round")
+            sampler_state = round_rng.bit_generator.state
+            this_round = _round_batches(batches, new_count, pre.round_batches, round_rng)
+            # A round cut by the budget still trains on what it labelled (its corrections cost
+            # the most; dropping them wasted the last, hardest round): the deadline does not cut
+            # this epoch, which overruns the budget by at most one capped epoch. A stop request
+            # does.
+            if not train(this_round, 1, None, seed + progress.rounds):
+                round_rng.bit_generator.state = sampler_state  # the resumed epoch redraws it
+                save("round")
                 stopped = True
                 break
-            new_count, trace = played
-            extra = _relabel_round(cfg, run_dir, rounds, comp, batches, trace,
-                                   relabelled_batches, out_of_time)
-            new_count += extra["batches"]
-            relabelled_batches += extra["batches"]
-            relabelled += extra["episodes"]
-            progress.rounds = rounds + 1
-            progress.counters["round_new"] = new_count
             progress.updates_in_stage = 0
-            if deadline is not None:
-                # Anneal towards the end of the budget: late rounds add few new states, and a
-                # full step on them makes the greedy policy swing from round to round.
-                left = max(0.0, (deadline - time.monotonic()) / (pre.max_minutes * 60))
-                for group in optimizer.param_groups:
-                    group["lr"] = pre.lr * (0.25 + 0.75 * left)
-            save("round")
-        sampler_state = round_rng.bit_generator.state
-        this_round = _round_batches(batches, new_count, pre.round_batches, round_rng)
-        # A round cut by the budget still trains on what it labelled (its corrections cost the
-        # most; dropping them wasted the last, hardest round): the deadline does not cut this
-        # epoch, which overruns the budget by at most one capped epoch. A stop request does.
-        if not train(this_round, 1, None, seed + progress.rounds):
-            round_rng.bit_generator.state = sampler_state  # the resumed epoch redraws it
-            save("round")
-            stopped = True
-            break
-        progress.updates_in_stage = 0
-        progress.counters.pop("round_new", None)
-        stage = (f"round {progress.rounds}" if len(components) == 1
-                 else f"round {progress.rounds} [{comp.name}]")
-        report(stage)
-        save("rounds")
+            progress.counters.pop("round_new", None)
+            stage = (f"round {progress.rounds}" if len(components) == 1
+                     else f"round {progress.rounds} [{comp.name}]")
+            row = report(stage)
+            _advance_rounds(rounds_bar, pre, progress.rounds, time.monotonic() - began, row,
+                            label_counts)
+            save("rounds")
     if not stopped:
         stopped = should_stop()
     if average is not None:
@@ -975,6 +1006,69 @@ def run_pretraining(
         save("rounds", finished=True)
     return PhaseReport(episodes, source, progress.updates, progress.rounds,
                        time.monotonic() - began, stopped)
+
+
+class _GenerationProgress:
+    """The bar of one component's demonstration generation (episodes kept of the total, expert
+    failures, episodes by planner), opened at the first attempt: a set read from its cache
+    shows none."""
+
+    def __init__(self, console: Console, desc: str, total: int) -> None:
+        self.console, self.desc, self.total = console, desc, int(total)
+        self.bar: PhaseBar | None = None
+
+    def __call__(self, kept: int, failures: int, labels: dict[str, int]) -> None:
+        if self.bar is None:
+            self.bar = self.console.bar(self.desc, total=self.total, unit="episode")
+        self.bar.reach(kept, failures=failures, **labels)
+
+    def __enter__(self) -> _GenerationProgress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _labels_text(counts: dict[str, int]) -> str:
+    """`` | labels lacam 40, on_goal 2``: the DAgger labels so far by source (empty before the
+    first round)."""
+    if not counts:
+        return ""
+    return " | labels " + ", ".join(f"{k} {v}" for k, v in counts.items())
+
+
+def _rounds_bar(console: Console, pre: Any, rounds: int, elapsed: float,
+                enabled: bool) -> PhaseBar:
+    """The bar over the DAgger rounds: the phase's time budget in seconds when
+    ``pretrain.max_minutes`` bounds it, else rounds done of ``pretrain.dagger_rounds``."""
+    if not enabled:
+        return PhaseBar("DAgger", enabled=False)
+    if pre.max_minutes:
+        budget = float(pre.max_minutes) * 60
+        return console.bar(f"DAgger round {rounds + 1}", total=budget, unit="s",
+                           initial=min(elapsed, budget),
+                           bar_format="{desc}: {percentage:3.0f}%|{bar}| "
+                                      "{n:.0f}/{total:.0f} s of the budget{postfix}")
+    return console.bar(f"DAgger round {rounds + 1}", total=int(pre.dagger_rounds),
+                       unit="round", initial=rounds)
+
+
+def _advance_rounds(bar: PhaseBar, pre: Any, rounds: int, elapsed: float,
+                    row: dict[str, float], counts: dict[str, int]) -> None:
+    """The rounds bar after round ``rounds``: position, accuracy, held-out success (when
+    evaluated), the budget left and the labels by source."""
+    if not bar.enabled:
+        return
+    nan = float("nan")
+    numbers: dict[str, Any] = {"accuracy": float(row.get("pretrain/accuracy", nan))}
+    if "eval/success_rate" in row:
+        numbers["eval"] = float(row["eval/success_rate"])
+    if pre.max_minutes:
+        left = max(0.0, float(pre.max_minutes) * 60 - elapsed)
+        numbers["left"] = f"{int(left // 60)}:{int(left % 60):02d}"
+    numbers.update(counts)
+    bar.reach(elapsed if pre.max_minutes else rounds, **numbers)
 
 
 def _plain(pre: Any) -> dict[str, Any]:
