@@ -21,6 +21,7 @@ _LAZY = {
 }
 
 _SUBPACKAGES = {
+    "contracts",
     "curriculum",
     "distances",
     "envs",
@@ -29,6 +30,7 @@ _SUBPACKAGES = {
     "instances",
     "models",
     "objectives",
+    "policy",
     "training",
 }
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from cramp.contracts import MOVE_DELTA_TUPLES
+
 __all__ = [
     "UNREACHABLE",
     "bfs_distance_map",
@@ -20,6 +22,11 @@ __all__ = [
 
 UNREACHABLE = -1
 """Distance value of cells the source cannot reach, and of obstacle cells."""
+
+
+# Row and column offsets of the four moves (up, down, left, right: actions 1..4).
+_MOVE_ROW = np.array([d_row for d_row, _ in MOVE_DELTA_TUPLES], dtype=np.int64)
+_MOVE_COL = np.array([d_col for _, d_col in MOVE_DELTA_TUPLES], dtype=np.int64)
 
 
 @numba.njit(cache=True)
@@ -36,9 +43,8 @@ def _bfs_into(
     version allocates once.
     """
     height, width = obstacles.shape
-    # Row and column offsets of the four moves (up, down, left, right).
-    drow = np.array([-1, 1, 0, 0])
-    dcol = np.array([0, 0, -1, 1])
+    drow = _MOVE_ROW
+    dcol = _MOVE_COL
     out[source_row, source_col] = 0
     queue[0] = source_row * width + source_col
     head = 0
@@ -77,8 +83,8 @@ def _label_components(obstacles: np.ndarray) -> np.ndarray:
     height, width = obstacles.shape
     labels = np.full((height, width), -1, dtype=np.int32)
     queue = np.empty(height * width, dtype=np.int64)
-    drow = np.array([-1, 1, 0, 0])
-    dcol = np.array([0, 0, -1, 1])
+    drow = _MOVE_ROW
+    dcol = _MOVE_COL
     next_label = 0
     # Row-major scan: components are numbered in the order of their first (top-left-most) cell,
     # which makes the labelling deterministic and independent of anything but the grid.

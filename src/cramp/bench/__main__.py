@@ -12,6 +12,7 @@ SUITES = {
     "shield": "cramp.bench.shield",
     "crowd": "cramp.bench.crowd",
     "policy": "cramp.bench.policy",
+    "model": "cramp.bench.model",
 }
 
 

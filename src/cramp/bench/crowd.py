@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from cramp.contracts import GROUP
 from cramp.envs import EnvConfig
 from cramp.envs.config import RewardConfig
 from cramp.envs.crowd import crowd_density, crowd_reward, crowd_zeta, window_free_cells
@@ -58,7 +59,6 @@ __all__ = [
     "record_episodes",
 ]
 
-GROUP = "agents"
 POSITION = (GROUP, "position")
 DENSITY = (GROUP, "crowd_density")
 CROWD_TERM = (GROUP, "reward_terms", "crowd")

@@ -49,7 +49,7 @@ import numpy as np
 from cramp.distances import bfs_distance_maps
 from cramp.experts.validation import validate
 from cramp.instances import load_pico_index, load_pico_set, random_instance
-from cramp.planning import available_planners, solve
+from cramp.planning import available_planners, planner_spec, solve
 
 
 def _int_list(text: str) -> list[int]:
@@ -132,6 +132,11 @@ def _child_cpu_seconds() -> float:
     return children.ru_utime + children.ru_stime
 
 
+def _inflation_option(planner: str, args: argparse.Namespace) -> dict[str, Any]:
+    """``--inflation`` for the planners whose registration accepts it (ODrM*), else nothing."""
+    return {"inflation": args.inflation} if "inflation" in planner_spec(planner).options else {}
+
+
 def _run_ours(planner: str, instance: Any, args: argparse.Namespace):
     """(wall seconds, CPU seconds, paths or None) of one planner call. LaCAM is called through
     `cramp.experts.lacam.plan` (with ``--lacam-options``) and the other planners through
@@ -146,7 +151,7 @@ def _run_ours(planner: str, instance: Any, args: argparse.Namespace):
         if paths is not None:
             validate(instance, paths, raise_on_error=True)
         return elapsed, cpu, paths
-    options = {"inflation": args.inflation} if planner == "odrmstar" else {}
+    options = _inflation_option(planner, args)
     cpu = time.process_time()
     solution = solve(instance, planner, time_limit=args.time_limit, **options)
     cpu = time.process_time() - cpu
@@ -239,7 +244,7 @@ def run(args: argparse.Namespace, records: list[dict[str, Any]] | None = None) -
     tiny = random_instance(6, 0.0, 2, 0)
     for name in planners:
         if name not in ("lacam", "lacam3"):
-            options = {"inflation": args.inflation} if name == "odrmstar" else {}
+            options = _inflation_option(name, args)
             solve(tiny, name, time_limit=5.0, **options)
     source = (
         f"PICO sets, {args.instances or 100} instances each"

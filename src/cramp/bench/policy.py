@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from cramp.contracts import GROUP
 from cramp.instances import random_instance
 from cramp.models import policy_transforms
 from cramp.policy import Execution, acting_policy, episode_env, load_policy
@@ -39,8 +40,6 @@ from cramp.policy.fast import FAST_ENV, FastActingPolicy, fast_policy
 from cramp.policy.planner import solve_with_policy
 from cramp.policy.threads import torch_threads
 
-GROUP = "agents"
-ACTION = (GROUP, "action")
 ORDER = (GROUP, "action_order")
 NEXT_H = ("next", GROUP, "recurrent_state_h")
 

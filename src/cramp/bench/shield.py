@@ -17,12 +17,11 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from cramp.contracts import ACTION, GROUP
 from cramp.instances import random_instance
 from cramp.models import policy_transforms
 from cramp.policy import ACTION_ORDER, Execution, acting_policy, episode_env, load_policy
 from cramp.policy.rollout import shield_for
-
-GROUP = "agents"
 
 
 def measure(checkpoint: str | None, size: int, density: float, agents: int, steps: int,
@@ -49,7 +48,7 @@ def measure(checkpoint: str | None, size: int, density: float, agents: int, step
                 shield.reset(positions, goals)
             actions = shield.step(positions, goals, order)
             shield_s.append(time.perf_counter() - began)
-            td.set((GROUP, "action"), torch.as_tensor(actions))
+            td.set(ACTION, torch.as_tensor(actions))
             td, td_next = env.step_and_maybe_reset(td)
             td = td_next
     env.close()

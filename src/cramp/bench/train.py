@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cramp.experts.registry import planners
+
 MODELS = ("default", "cramp")
 
 
@@ -98,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--density", type=float, default=0.1)
     parser.add_argument("--agents", type=int, default=4)
     parser.add_argument("--p-demo", type=float, default=0.0, dest="p_demo")
-    parser.add_argument("--planner", default="odrmstar", choices=("odrmstar", "lacam"))
+    parser.add_argument("--planner", default="odrmstar", choices=planners("centralised"))
     parser.add_argument("--iterations", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=2)
     # ``collector=ray workers=2`` (Hydra-style, as in ``python -m cramp.train``) == ``--collector``.

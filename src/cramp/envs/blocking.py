@@ -55,6 +55,8 @@ import functools
 import numba
 import numpy as np
 
+from cramp.contracts import MOVE_DELTA_TUPLES
+
 __all__ = ["FLOOD_CELLS", "VIEW_SLOTS", "BlockingCache", "blocking_labels",
            "blocking_labels_reference"]
 
@@ -675,7 +677,7 @@ def _reference_distance(grid: np.ndarray, source: tuple[int, int], target: tuple
     while frontier:
         nxt = []
         for r, c in frontier:
-            for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            for dr, dc in MOVE_DELTA_TUPLES:
                 cell = (r + dr, c + dc)
                 if 0 <= cell[0] < height and 0 <= cell[1] < width and not grid[cell]:
                     if cell not in dist:

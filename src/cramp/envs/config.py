@@ -12,6 +12,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from cramp.contracts import COLLISION_SYSTEMS as _COLLISION_SYSTEM_CODES
+
 __all__ = [
     "BLOCKING_MODES",
     "COLLISION_SYSTEMS",
@@ -22,7 +24,7 @@ __all__ = [
     "RewardConfig",
 ]
 
-COLLISION_SYSTEMS = ("priority", "soft")
+COLLISION_SYSTEMS = tuple(_COLLISION_SYSTEM_CODES)
 """``priority``: agents move one at a time in index order (PRIMAL, PICO); ``soft``: POGEMA's."""
 
 BLOCKING_MODES = ("all", "on_goal", "off")

@@ -38,6 +38,7 @@ import functools
 import numba
 import numpy as np
 
+from cramp.contracts import ACTION_DELTAS
 from cramp.distances import _bfs_into
 from cramp.envs.config import HEURISTIC_CHANNELS, OBSERVATION_CHANNELS
 
@@ -71,9 +72,9 @@ NUM_HEURISTIC_CHANNELS = HEURISTIC_CHANNELS
 REVERSE_ACTION = np.array([-1, 2, 1, 4, 3], dtype=np.int64)
 """``REVERSE_ACTION[a]`` undoes action a (up<->down, left<->right); stay has no reverse."""
 
-# Row / column change of actions 0..4 (stay, up, down, left, right); same table as the rules.
-_DROW = np.array([0, -1, 1, 0, 0], dtype=np.int64)
-_DCOL = np.array([0, 0, 0, -1, 1], dtype=np.int64)
+# Row / column change of actions 0..4 (stay, up, down, left, right).
+_DROW = ACTION_DELTAS[:, 0].copy()
+_DCOL = ACTION_DELTAS[:, 1].copy()
 
 
 @numba.njit(cache=True)

@@ -38,6 +38,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from cramp.contracts import ACTION_DELTAS, COLLISION_SYSTEMS, PRIORITY, SOFT
+
 __all__ = [
     "ACTION_DELTAS",
     "COLLISION_SYSTEMS",
@@ -52,14 +54,9 @@ __all__ = [
     "resolve_moves",
 ]
 
-#: ``[5, 2]`` int64 (d_row, d_col) per action: stay, up, down, left, right.
-ACTION_DELTAS = np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
-ACTION_DELTAS.setflags(write=False)
-
-PRIORITY = 0
-SOFT = 1
-#: Names accepted by :func:`collision_system_code` (the ``collision_system=`` strings of make_env).
-COLLISION_SYSTEMS = {"priority": PRIORITY, "soft": SOFT}
+# ACTION_DELTAS: ``[5, 2]`` int64 (d_row, d_col) per action: stay, up, down, left, right.
+# COLLISION_SYSTEMS: names accepted by :func:`collision_system_code` (the ``collision_system=``
+# strings of make_env) and their codes PRIORITY / SOFT. All defined in `cramp.contracts`.
 
 OUTCOME_STAY = 0
 OUTCOME_MOVED = 1

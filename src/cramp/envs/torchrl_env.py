@@ -21,13 +21,13 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from cramp.contracts import GROUP
 from cramp.envs.config import REWARD_TERMS, EnvConfig
 from cramp.envs.samplers import FixedInstances, InstanceSampler, RandomInstances
 from cramp.envs.simulator import GridWorld
 
 __all__ = ["CrampEnv", "make_env"]
 
-GROUP = "agents"
 
 # Simulator outputs shaped [B, A] that TorchRL wants as [B, A, 1].
 _PER_AGENT_SCALARS = ("on_goal", "crowd_density", "blocking", "moved")

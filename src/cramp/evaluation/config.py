@@ -8,6 +8,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from cramp.contracts import COLLISION_SYSTEMS as _COLLISION_SYSTEM_CODES
+from cramp.experts.registry import planners
+
 __all__ = [
     "BASELINE_POLICIES",
     "CENTRALISED_PLANNERS",
@@ -23,8 +26,9 @@ __all__ = [
     "override_problems",
 ]
 
-CENTRALISED_PLANNERS = ("lacam", "odrmstar")
-STEPWISE_PLANNERS = ("pibt",)
+# The search planners by kind, as registered (cramp.experts.registry).
+CENTRALISED_PLANNERS = tuple(sorted(planners("centralised")))
+STEPWISE_PLANNERS = tuple(sorted(planners("stepwise")))
 """No-learning planners that act step by step under the set's protocol (PIBT on BFS
 preferences): run through ``cramp.solve`` like the centralised ones, with the set's collision
 system and step cap."""
@@ -37,10 +41,10 @@ PLANNERS = ("policy", *SEARCH_PLANNERS, *BASELINE_POLICIES)
 DECODES = ("greedy", "sample")
 MASKS = ("valid", "walls", "none")
 SHIELDS = ("none", "pibt")
-# The suites of cramp.evaluation.protocol.SUITES and the env's collision rules (repeated so that
-# a bad command line is refused before numpy-heavy modules load; held equal by a test).
+# The suites of cramp.evaluation.protocol.SUITES (repeated so that a bad command line is refused
+# before numpy-heavy modules load; held equal by a test) and the env's collision rules.
 SUITES = ("table1", "large", "ablation", "movingai", "random", "pogema_random")
-COLLISION_SYSTEMS = ("priority", "soft")
+COLLISION_SYSTEMS = tuple(_COLLISION_SYSTEM_CODES)
 
 
 @dataclass

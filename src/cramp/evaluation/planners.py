@@ -21,6 +21,8 @@ import numpy as np
 from cramp.evaluation.config import CENTRALISED_PLANNERS, SEARCH_PLANNERS, STEPWISE_PLANNERS
 from cramp.evaluation.metrics import EpisodeRecord, episode_metrics, make_record
 from cramp.evaluation.protocol import InstanceSet
+from cramp.experts.registry import solve
+from cramp.experts.validation import validate
 
 __all__ = [
     "CENTRALISED_PLANNERS",
@@ -36,10 +38,8 @@ def plan_instance(task: tuple[str, Any, float, int, dict[str, Any]]) -> dict[str
     """Plan one instance: ``task = (planner, instance, time_limit, max_steps, options)``;
     returns the `episode_metrics` of the plan plus ``paths``, ``runtime_s`` and ``note``.
     Module-level so a worker pool can pickle it."""
-    import cramp
-
     planner, instance, time_limit, max_steps, options = task
-    solution = cramp.solve(instance, planner=planner, time_limit=float(time_limit), **options)
+    solution = solve(instance, planner=planner, time_limit=float(time_limit), **options)
     note = ""
     paths = solution.paths
     if planner in STEPWISE_PLANNERS and paths is not None:
@@ -57,7 +57,7 @@ def plan_instance(task: tuple[str, Any, float, int, dict[str, Any]]) -> dict[str
         note = f"{planner}: {reason}"
         paths = None
     else:
-        report = cramp.validate(instance, paths)
+        report = validate(instance, paths)
         if not report.ok:
             note = f"{planner}: invalid plan: {report.messages[0]}"
             paths = None

@@ -20,6 +20,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Transform
 
+from cramp.contracts import GROUP
 from cramp.envs import EnvConfig
 from cramp.evaluation.config import BASELINE_POLICIES
 from cramp.evaluation.metrics import EpisodeRecord, episode_metrics, make_record
@@ -39,7 +40,6 @@ __all__ = [
     "stay_policy",
 ]
 
-GROUP = "agents"
 
 
 def stay_policy(td: TensorDictBase) -> torch.Tensor:

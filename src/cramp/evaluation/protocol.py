@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from cramp.contracts import COLLISION_SYSTEMS
 from cramp.instances import (
     Instance,
     load_pico_index,
@@ -287,7 +288,7 @@ def build_suite(
             raise ValueError(f"max_steps must be a positive integer or null, got {max_steps!r}")
         sets = [replace(s, max_steps=int(max_steps)) for s in sets]
     if collision_system is not None:
-        if collision_system not in ("priority", "soft"):
+        if collision_system not in COLLISION_SYSTEMS:
             raise ValueError(
                 f"collision_system must be 'priority', 'soft' or null, got {collision_system!r}"
             )

@@ -15,6 +15,7 @@ from collections.abc import Collection, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from cramp.evaluation.config import BASELINE_POLICIES, CENTRALISED_PLANNERS, STEPWISE_PLANNERS
 from cramp.instances import benchmark_dir
 
 __all__ = [
@@ -49,12 +50,12 @@ TABLE1_METRICS = (
     ("Total moves", "total_moves", False, 0),
     ("Collision count", "collisions", False, 2),
 )
-REFERENCE_PLANNERS = ("lacam", "odrmstar")
+REFERENCE_PLANNERS = CENTRALISED_PLANNERS
 """Centralised planners: shown beside the learned methods for scale, never marked best."""
-NO_LEARNING_PLANNERS = ("pibt",)
+NO_LEARNING_PLANNERS = STEPWISE_PLANNERS
 """Step-by-step planners with no learning (PIBT on BFS preferences): the baseline a learned
 policy must beat, printed for comparison, never marked best."""
-BASELINE_PLANNERS = ("stay", "random", "greedy")
+BASELINE_PLANNERS = BASELINE_POLICIES
 UNRANKED_PLANNERS = (*REFERENCE_PLANNERS, *NO_LEARNING_PLANNERS, *BASELINE_PLANNERS)
 """Measured rows printed but not ranked: the centralised references, the no-learning planners
 and the sanity baselines."""

@@ -2,7 +2,8 @@
 
 Names are imported lazily so that importing one planner does not compile the others' numba
 kernels. ``demonstration`` (expert joint actions for imitation) lives in
-`cramp.experts.demonstrations`.
+`cramp.experts.demonstrations`; the planner registry and ``solve`` (``cramp.solve``) in
+`cramp.experts.registry`.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ _SUBMODULES = {
     "odrmstar",
     "pibt",
     "pibt_planner",
+    "registry",
     "shield",
     "solution",
     "validation",

@@ -21,9 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from cramp.contracts import ACTION_DELTA_TUPLES
 from cramp.distances import UNREACHABLE, bfs_distance_map
-
-_DELTAS = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))
 
 Cells = tuple[tuple[int, int], ...]
 
@@ -47,7 +46,7 @@ def plan_optimal(
 
     def moves(cell: tuple[int, int]) -> list[tuple[int, int]]:
         out = []
-        for d_row, d_col in _DELTAS:
+        for d_row, d_col in ACTION_DELTA_TUPLES:
             row, col = cell[0] + d_row, cell[1] + d_col
             if 0 <= row < height and 0 <= col < width and not grid[row, col]:
                 out.append((row, col))

@@ -29,7 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from cramp.envs.rules import ACTION_DELTAS, COLLISION_SYSTEMS
+from cramp.contracts import ACTION_DELTAS, COLLISION_SYSTEMS
+from cramp.experts.registry import solve
 from cramp.experts.solution import Solution
 
 __all__ = ["Demonstration", "DemonstrationError", "demonstration", "plan_to_actions"]
@@ -156,14 +157,13 @@ def demonstration(
     time_limit: float = 5.0,
     **planner_options: Any,
 ) -> Demonstration:
-    """Plan ``instance`` with ``planner`` (``cramp.solve``) and turn the plan into joint actions
-    that replay it in the env under ``collision_system`` (module docstring).
+    """Plan ``instance`` with ``planner`` (``cramp.solve``, :mod:`cramp.experts.registry`) and
+    turn the plan into joint actions that replay it in the env under ``collision_system``
+    (module docstring).
 
     An expert failure (time-out, no solution) or an unreplayable plan is a normal result:
     ``ok`` is False and ``reason`` says why. Bad arguments raise ``ValueError``.
     """
-    from cramp.planning import solve  # planning imports the experts package: import late
-
     if collision_system not in COLLISION_SYSTEMS:
         raise ValueError(
             f"argument 'collision_system' must be one of {list(COLLISION_SYSTEMS)}, "

@@ -52,6 +52,7 @@ __all__ = [
     "DEFAULT_NEIGHBORHOOD",
     "DEFAULT_REFINE_PATIENCE",
     "DEFAULT_RESTART_ITERATIONS",
+    "check_options",
     "plan",
     "warmup",
 ]
@@ -154,6 +155,14 @@ def warmup() -> float:
     )
     _warm = True
     return time.perf_counter() - began
+
+
+def check_options(options: dict[str, Any]) -> None:
+    """The registry's option check for ``planner="lacam"``: ``seed`` an integer (``ValueError``
+    naming it)."""
+    seed = options.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise ValueError(f"argument 'seed' must be an integer, got {seed!r}")
 
 
 def _check_arguments(time_limit: Any, restart_iterations: Any, refine_patience: Any,

@@ -13,12 +13,14 @@ import time
 import numba
 import numpy as np
 
+from cramp.contracts import ACTION_DELTAS
 from cramp.experts.pibt import EMPTY
 
 __all__ = ["distance_table", "neighbor_table", "now"]
 
-_STEP_ROW = np.array([-1, 1, 0, 0], dtype=np.int64)
-_STEP_COL = np.array([0, 0, -1, 1], dtype=np.int64)
+# Row / column change of the four moves (actions 1..4: up, down, left, right).
+_STEP_ROW = ACTION_DELTAS[1:, 0].copy()
+_STEP_COL = ACTION_DELTAS[1:, 1].copy()
 
 # Cell visits of breadth-first search between two clock reads.
 _CLOCK_CELLS = 1 << 15

@@ -12,10 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cramp.contracts import ACTION_DELTA_TUPLES
 from cramp.distances import UNREACHABLE, bfs_distance_maps
-
-# (d_row, d_col) in action order 0 stay, 1 up, 2 down, 3 left, 4 right (the project convention).
-_DELTAS = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))
 
 
 @dataclass(frozen=True)
@@ -54,7 +52,7 @@ def build_tables(grid: np.ndarray, starts: np.ndarray, goals: np.ndarray) -> Gri
 
     # Neighbour cell of every cell per action, -1 where the move leaves the map or hits a wall.
     step_target = np.full((5, height, width), -1, dtype=np.int64)
-    for action, (d_row, d_col) in enumerate(_DELTAS):
+    for action, (d_row, d_col) in enumerate(ACTION_DELTA_TUPLES):
         rows = np.arange(height)[:, None] + d_row
         cols = np.arange(width)[None, :] + d_col
         inside = (rows >= 0) & (rows < height) & (cols >= 0) & (cols < width)

@@ -9,6 +9,7 @@ free until the agent leaves it again, see `cramp.experts.solution`).
 
 from __future__ import annotations
 
+import numbers
 import time
 from typing import Any
 
@@ -19,6 +20,19 @@ from cramp.experts.odrm_search import SearchContext, SearchTimeout
 
 DEFAULT_INFLATION = 2.0
 DEFAULT_TIME_LIMIT = 5.0
+
+
+def check_options(options: dict[str, Any]) -> None:
+    """The registry's option check for ``planner="odrmstar"``: ``inflation`` a number >= 1
+    (``ValueError`` naming it)."""
+    inflation = options.get("inflation", DEFAULT_INFLATION)
+    if (
+        isinstance(inflation, bool)
+        or not isinstance(inflation, numbers.Real)
+        or not np.isfinite(inflation)
+        or inflation < 1
+    ):
+        raise ValueError(f"argument 'inflation' must be a number >= 1, got {inflation!r}")
 
 
 def check_arguments(time_limit: float, inflation: float) -> None:

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from cramp.contracts import COLLISION_SYSTEMS
 from cramp.distances import connected_components
 from cramp.envs.rules import (
     OUTCOME_COLLISION_AGENT,
@@ -29,7 +30,32 @@ from cramp.envs.rules import (
 )
 from cramp.experts.shield import PIBTShield, bfs_preferences
 
-__all__ = ["plan"]
+__all__ = ["check_options", "plan"]
+
+
+def _check_collision_system(collision_system: Any) -> None:
+    if collision_system not in COLLISION_SYSTEMS:
+        raise ValueError(
+            f"argument 'collision_system' must be 'priority' or 'soft', got {collision_system!r}"
+        )
+
+
+def _check_max_steps(max_steps: Any) -> None:
+    if isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral) or max_steps < 1:
+        raise ValueError(f"argument 'max_steps' must be an integer >= 1, got {max_steps!r}")
+
+
+def _check_seed(seed: Any) -> None:
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise ValueError(f"argument 'seed' must be an integer, got {seed!r}")
+
+
+def check_options(options: dict[str, Any]) -> None:
+    """The registry's option check for ``planner="pibt"``: ``ValueError`` naming the argument
+    (the same checks `plan` makes)."""
+    _check_collision_system(options.get("collision_system", "priority"))
+    _check_max_steps(options.get("max_steps", 256))
+    _check_seed(options.get("seed", 0))
 
 _compiled = False
 
@@ -44,7 +70,7 @@ def _warm_up() -> None:
     sizes = np.ones(1, dtype=np.int64), np.full(1, 2, dtype=np.int64)
     positions = np.zeros((1, 1, 2), dtype=np.int64)
     goals = np.array([[[0, 1]]], dtype=np.int64)
-    for system in ("priority", "soft"):
+    for system in COLLISION_SYSTEMS:
         shield = PIBTShield(obstacles, *sizes, system)
         shield.reset(positions, goals)
         shield.step(positions, goals, bfs_preferences(positions, goals, shield, 0))
@@ -104,12 +130,8 @@ def plan(
     ``"soft"``, ``max_steps`` not an integer >= 1, ``time_limit`` not a positive number,
     ``seed`` not an integer, a malformed ``instance``.
     """
-    if collision_system not in ("priority", "soft"):
-        raise ValueError(
-            f"argument 'collision_system' must be 'priority' or 'soft', got {collision_system!r}"
-        )
-    if isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral) or max_steps < 1:
-        raise ValueError(f"argument 'max_steps' must be an integer >= 1, got {max_steps!r}")
+    _check_collision_system(collision_system)
+    _check_max_steps(max_steps)
     if (
         isinstance(time_limit, bool)
         or not isinstance(time_limit, numbers.Real)
@@ -119,8 +141,7 @@ def plan(
         raise ValueError(
             f"argument 'time_limit' must be a positive number of seconds, got {time_limit!r}"
         )
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-        raise ValueError(f"argument 'seed' must be an integer, got {seed!r}")
+    _check_seed(seed)
     missing = [name for name in ("grid", "starts", "goals") if not hasattr(instance, name)]
     if missing:
         raise ValueError(f"argument 'instance' lacks {', '.join(missing)}")

@@ -7,22 +7,29 @@ pass: the collection policy drops them through ``selected_out_keys``.
 
 from __future__ import annotations
 
-GROUP = "agents"
+# The group, `agent_key`, the env's keys (inputs and the action) and NUM_ACTIONS are the shared
+# contract (`cramp.contracts`); re-exported here under their historical names.
+from cramp.contracts import (
+    ACTION,
+    ACTION_MASK,
+    BLOCKING,
+    GOAL_VECTOR,
+    GROUP,
+    NEIGHBOR_INDEX,
+    NEIGHBOR_MASK,
+    NEIGHBOR_OFFSET,
+    NUM_ACTIONS,
+    OBSERVATION,
+    agent_key,
+)
 
+__all__ = [
+    "ACTION", "ACTION_LOG_PROB", "ACTION_MASK", "AGENT_IS_INIT", "BLOCKING", "BLOCK_LOGITS",
+    "EMBEDDING", "FEATURES", "GOAL_VECTOR", "GOAL_VECTOR_SIZE", "GROUP", "IS_INIT", "LOGITS",
+    "MEMORY", "NEIGHBOR_INDEX", "NEIGHBOR_MASK", "NEIGHBOR_OFFSET", "NUM_ACTIONS", "OBSERVATION",
+    "OBSERVATION_SHAPE", "STATE_C", "STATE_H", "STATE_VALUE", "VALID_LOGITS", "agent_key",
+]
 
-def agent_key(name: str) -> tuple[str, str]:
-    """The nested key ``("agents", name)``."""
-    return (GROUP, name)
-
-
-# Env inputs.
-OBSERVATION = agent_key("observation")  # uint8 [*B, A, C, 10, 10], C = 4 (8: cost-to-go)
-GOAL_VECTOR = agent_key("goal_vector")  # float32 [*B, A, 3]
-ACTION_MASK = agent_key("action_mask")  # bool [*B, A, 5]
-NEIGHBOR_INDEX = agent_key("neighbor_index")  # int64 [*B, A, N], -1 = padding
-NEIGHBOR_OFFSET = agent_key("neighbor_offset")  # int64 [*B, A, N, 2] (row, col) from the ego
-NEIGHBOR_MASK = agent_key("neighbor_mask")  # bool [*B, A, N]
-BLOCKING = agent_key("blocking")  # float32 [*B, A, 1] (label)
 IS_INIT = "is_init"  # bool [*B, 1] written by InitTracker at the root
 
 # Recurrent state, carried by the collector through ("next", ...).
@@ -40,10 +47,8 @@ LOGITS = agent_key("logits")
 STATE_VALUE = agent_key("state_value")
 VALID_LOGITS = agent_key("valid_logits")
 BLOCK_LOGITS = agent_key("block_logits")
-ACTION = agent_key("action")
 ACTION_LOG_PROB = agent_key("action_log_prob")
 
-NUM_ACTIONS = 5
 # The default (PRIMAL's) view; its channel count is ModelConfig.observation_channels (4 or 8).
 OBSERVATION_SHAPE = (4, 10, 10)
 GOAL_VECTOR_SIZE = 3

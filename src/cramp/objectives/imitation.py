@@ -19,10 +19,10 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import LossModule
 
+from cramp.contracts import EXPERT_ACTION, MOVE_DELTA_TUPLES
 from cramp.envs.observe import CHANNEL_HEURISTIC, CHANNEL_OBSTACLES
 from cramp.models import CrampModules, keys
 from cramp.objectives.config import LossConfig
-from cramp.objectives.loss import EXPERT_ACTION
 
 __all__ = ["IMITATION_TERMS", "RANKING_TEMPERATURE", "RETURN", "STEP_VALID", "ImitationLoss",
            "cost_to_go_ranking"]
@@ -33,7 +33,7 @@ IMITATION_TERMS = ("loss_imitation", "loss_valid", "loss_blocking", "loss_critic
 
 
 # Moves as (row, col) offsets from the agent's window cell, in action order 1..4.
-_MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))
+_MOVES = MOVE_DELTA_TUPLES
 RANKING_TEMPERATURE = 0.5
 """Softness of :func:`cost_to_go_ranking`: with costs -1 / 0 / +1 one rank apart weighs
 e^2 ~ 7.4 times the next."""

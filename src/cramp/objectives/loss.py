@@ -14,14 +14,15 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import LossModule
 
+from cramp.contracts import DEMONSTRATION, EXPERT_ACTION
 from cramp.models import CrampModules, keys
 from cramp.objectives.config import LossConfig
 from cramp.objectives.value import ADVANTAGE, VALUE_TARGET
 
 __all__ = ["CrampLoss", "DEMONSTRATION", "EXPERT_ACTION", "LOSS_TERMS"]
 
-DEMONSTRATION = "demonstration"  # root bool [*B, T, 1]: the step belongs to a demonstration
-EXPERT_ACTION = keys.agent_key("expert_action")  # int64 [*B, T, A]
+# DEMONSTRATION: root bool [*B, T, 1], the step belongs to a demonstration; EXPERT_ACTION:
+# int64 [*B, T, A]. Both defined in `cramp.contracts`.
 LOSS_TERMS = (
     "loss_objective",
     "loss_entropy",

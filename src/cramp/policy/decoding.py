@@ -30,6 +30,7 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
+from cramp.contracts import MOVE_DELTA_TUPLES
 from cramp.envs.observe import CHANNEL_OBSTACLES
 from cramp.models import CrampModules, keys
 
@@ -51,7 +52,7 @@ ACTION_ORDER = keys.agent_key("action_order")
 """int64 ``[*B, A, 5]``: each agent's actions, most preferred first."""
 
 # The cell each move leads to, as (row, col) offsets from the agent's window cell.
-_MOVE_OFFSETS = ((-1, 0), (1, 0), (0, -1), (0, 1))
+_MOVE_OFFSETS = MOVE_DELTA_TUPLES
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from cramp.contracts import COLLISION_SYSTEMS
+from cramp.experts.registry import register_planner
 from cramp.experts.solution import Solution
 from cramp.models import policy_transforms
 from cramp.policy.decoding import Execution, acting_policy
@@ -41,10 +43,10 @@ def _check_protocol(collision_system: Any, max_steps: Any) -> list[str]:
     out = []
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         out.append(f"argument 'max_steps' must be an integer >= 1, got {max_steps!r}")
-    if collision_system not in ("priority", "soft"):
+    if collision_system not in COLLISION_SYSTEMS:
         out.append(
             f"argument 'collision_system': unknown value {collision_system!r}; "
-            "allowed: priority, soft"
+            f"allowed: {', '.join(COLLISION_SYSTEMS)}"
         )
     return out
 
@@ -147,7 +149,8 @@ def plan(
     max_steps: int = 256,
     **execution: Any,
 ) -> tuple[np.ndarray, dict[str, Any]]:
-    """The ``cramp.planning`` registry form: ``(paths, info)`` for ``solve(planner="policy")``.
+    """The registry form (:mod:`cramp.experts.registry`): ``(paths, info)`` for
+    ``solve(planner="policy")``.
 
     ``checkpoint=None`` (the default) is the shipped policy; ``info["checkpoint"]`` names the
     file that was used. ``cramp.solve`` then validates the paths and builds the ``Solution``;
@@ -162,3 +165,17 @@ def plan(
 def check_planner_options(options: dict[str, Any]) -> None:
     """The registry's option check for ``planner="policy"`` (see `check_options`)."""
     check_options(**options)
+
+
+# ``planner="policy"`` for `cramp.solve`, registered by this package (``cramp.planning``
+# declares the name so that importing it does not import torch). The executed paths may fail to
+# reach the goals but never conflict (the env's collision system forbids it), hence not
+# "collision free".
+register_planner(
+    PLANNER_NAME,
+    plan,
+    options=("checkpoint", "collision_system", "max_steps", *EXECUTION_OPTIONS),
+    collision_free=False,
+    check=check_planner_options,
+    kind="learned",
+)

@@ -23,6 +23,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase, ExplorationType, Transform, TransformedEnv, set_exploration_type
 
+from cramp.contracts import ACTION, GROUP
 from cramp.envs import EnvConfig, make_env
 from cramp.experts.shield import PIBTShield
 from cramp.policy.decoding import ACTION_ORDER
@@ -39,8 +40,6 @@ __all__ = [
     "shield_for",
 ]
 
-GROUP = "agents"
-ACTION = (GROUP, "action")
 POSITION = (GROUP, "position")
 GOAL = (GROUP, "goal")
 

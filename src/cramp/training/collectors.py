@@ -24,10 +24,8 @@ less the local worker processes, at least 1; 1 with ``deterministic=true``).
 
 from __future__ import annotations
 
-import math
 import os
 import re
-import time
 from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
@@ -37,9 +35,8 @@ from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollecto
 from cramp.training.config import TrainConfig
 from cramp.training.environment import env_factory
 
-
-class CollectorWorkerError(RuntimeError):
-    """A collector worker process died or stopped answering; the message names it."""
+# Shared with the remote collectors (and still importable from here).
+from cramp.training.workers import CollectorWorkerError, stop_processes, worker_threads
 
 
 def derive_seed(base: int, *tags: int | str) -> int:
@@ -49,13 +46,6 @@ def derive_seed(base: int, *tags: int | str) -> int:
         for t in tags
     ]
     return int(np.random.SeedSequence(words).generate_state(1)[0] % 2**31)
-
-
-def worker_threads(col) -> int:
-    """Torch threads of one collector worker: the whole part of ``collector.worker_num_cpus``
-    (Ray's CPU request per actor), at least 1."""
-    cpus = col.worker_num_cpus
-    return max(1, int(cpus)) if isinstance(cpus, (int, float)) and math.isfinite(cpus) else 1
 
 
 def local_worker_processes(cfg: TrainConfig) -> int:
@@ -93,30 +83,6 @@ def apply_learner_threads(cfg: TrainConfig) -> int:
     threads = learner_threads(cfg)
     torch.set_num_threads(threads)
     return threads
-
-
-def stop_processes(procs: Sequence, join_s: float = 5.0, kill_s: float = 2.0) -> None:
-    """Stop ``procs`` (``multiprocessing.Process``) within about ``join_s + kill_s`` seconds:
-    terminate the live ones, join each until the first deadline, kill what is left and join
-    until the second. Never ``close()`` a live process (that raises) nor join without a bound."""
-    alive = [p for p in procs if not getattr(p, "_closed", False) and p.is_alive()]
-    for proc in alive:
-        try:
-            proc.terminate()
-        except (OSError, ValueError):
-            pass
-    deadline = time.monotonic() + join_s
-    for proc in alive:
-        proc.join(timeout=max(0.0, deadline - time.monotonic()))
-    left = [p for p in alive if p.is_alive()]
-    for proc in left:
-        try:
-            proc.kill()
-        except (OSError, ValueError):
-            pass
-    deadline = time.monotonic() + kill_s
-    for proc in left:
-        proc.join(timeout=max(0.0, deadline - time.monotonic()))
 
 
 def _check_for_faulty_process(processes: Sequence) -> None:

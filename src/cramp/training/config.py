@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cramp.envs.config import EnvConfig
+from cramp.experts.registry import planners
 from cramp.models.config import ModelConfig
 
 __all__ = [
@@ -46,7 +47,9 @@ DIST_LAUNCHERS = ("local", "submitit")
 DIST_BACKENDS = ("gloo", "nccl")
 OPTIMIZERS = ("adam", "nadam")
 LR_SCHEDULES = ("constant", "linear", "cosine")
-EXPERT_PLANNERS = ("odrmstar", "lacam")
+EXPERT_PLANNERS = planners("centralised")
+"""The experts a demonstration can come from: the registered centralised planners
+(cramp.experts.registry), in registration order (``odrmstar``, ``lacam``)."""
 
 
 class ConfigError(ValueError):

@@ -45,6 +45,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
+from cramp.contracts import DEMONSTRATION, EPISODE_REWARD
 from cramp.curriculum import Curriculum, CurriculumConfig, CurriculumSampler, write_message
 from cramp.instances import Instance
 
@@ -212,12 +213,12 @@ def finished_episodes(batch: TensorDictBase) -> list[FinishedEpisode]:
     steps = done.shape[-2]
     # [S, T] -> [T, S]: episodes are listed in the order they ended.
     done = done.reshape(-1, steps).transpose(0, 1)
-    if "demonstration" in batch.keys():
-        demo = batch.get("demonstration").reshape(-1, steps).transpose(0, 1)
+    if DEMONSTRATION in batch.keys():
+        demo = batch.get(DEMONSTRATION).reshape(-1, steps).transpose(0, 1)
         done = done & ~demo
     if not done.any():
         return []
-    reward = nxt.get(("agents", "episode_reward"))
+    reward = nxt.get(EPISODE_REWARD)
     reward = reward.reshape(-1, steps, *reward.shape[-2:]).transpose(0, 1)[done]
     total = reward.sum(dim=(-2, -1)).tolist()
     success = nxt.get("terminated").reshape(-1, steps).transpose(0, 1)[done].tolist()

@@ -1,12 +1,12 @@
 """Demonstration episodes for imitation learning (Paper III-C, as PRIMAL).
 
-With probability ``p_demo`` an episode is a demonstration: at its reset the expert
-(``cramp.solve(instance, planner=...)``) plans the whole episode, the plan is turned into joint
-actions (:func:`cramp.experts.demonstrations.plan_to_actions`, for the env's collision
-system), and the env emits them step by step as ``("agents","expert_action")`` with a root
-``demonstration`` flag. The collection policy replays them (:func:`with_expert_override`),
-so the batch holds the actions that were executed, and the loss trains those rows with the
-imitation term instead of the RL terms.
+With probability ``p_demo`` an episode is a demonstration: at its reset
+:func:`cramp.experts.demonstrations.demonstration` has the expert (``cramp.solve(instance,
+planner=...)``) plan the whole episode and turns the plan into joint actions for the env's
+collision system (`plan_to_actions`), and the env emits them step by step as
+``("agents","expert_action")`` with a root ``demonstration`` flag. The collection policy
+replays them (:func:`with_expert_override`), so the batch holds the actions that were executed,
+and the loss trains those rows with the imitation term instead of the RL terms.
 
 An expert failure or time-out (``time_limit``) just makes the episode an RL one; it is counted
 in ``expert_failures``, never retried, so a hard instance cannot stall a collector worker
@@ -25,11 +25,10 @@ from torch import nn
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from cramp.experts.demonstrations import DemonstrationError, plan_to_actions
+from cramp.contracts import ACTION, DEMONSTRATION, EXPERT_ACTION, GROUP, NUM_ACTIONS
+from cramp.experts.demonstrations import demonstration
+from cramp.experts.registry import planner_spec
 
-GROUP = "agents"
-EXPERT_ACTION = (GROUP, "expert_action")
-DEMONSTRATION = "demonstration"
 EXPERT_FAILURES = "expert_failures"
 
 class DemonstrationTransform(Transform):
@@ -72,7 +71,7 @@ class DemonstrationTransform(Transform):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         b, a = self.num_envs, self.num_agents
         observation_spec[GROUP][EXPERT_ACTION[1]] = Categorical(
-            5, shape=(b, a), dtype=torch.int64, device=observation_spec.device
+            NUM_ACTIONS, shape=(b, a), dtype=torch.int64, device=observation_spec.device
         )
         observation_spec[DEMONSTRATION] = Categorical(
             2, shape=(b, 1), dtype=torch.bool, device=observation_spec.device
@@ -87,18 +86,13 @@ class DemonstrationTransform(Transform):
         return self.parent.base_env.world
 
     def _plan(self, instance: Any) -> np.ndarray | None:
-        from cramp import solve
-
-        kwargs: dict[str, Any] = {"time_limit": self.time_limit}
-        if self.planner == "odrmstar":
-            kwargs["inflation"] = self.inflation
-        solution = solve(instance, planner=self.planner, **kwargs)
-        if not solution.success or solution.paths is None:
-            return None
-        try:
-            return plan_to_actions(solution.paths, self.collision_system)[0]
-        except DemonstrationError:
-            return None
+        # The expert's options come from its registration: ``inflation`` goes to the planners
+        # that accept it (ODrM*), no other.
+        options = {"inflation": self.inflation} if "inflation" in planner_spec(
+            self.planner).options else {}
+        demo = demonstration(instance, self.planner, self.collision_system,
+                             time_limit=self.time_limit, **options)
+        return demo.actions if demo.ok else None
 
     def _start_episodes(self, envs: np.ndarray) -> None:
         world = self._world()
@@ -150,7 +144,7 @@ class DemonstrationTransform(Transform):
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         demo = tensordict.get(DEMONSTRATION, None)
-        executed = tensordict.get((GROUP, "action")).cpu().numpy()
+        executed = tensordict.get(ACTION).cpu().numpy()
         for b, plan in enumerate(self._plans):
             if plan is None:
                 continue
@@ -181,7 +175,7 @@ def with_expert_override(policy: TensorDictModule | TensorDictSequential) -> Ten
     """The collection ``policy`` followed by the replay of the expert's action where the env is
     in a demonstration episode; the stored ``("agents","action")`` is the executed action."""
     override = TensorDictModule(
-        _Override(), in_keys=[(GROUP, "action"), EXPERT_ACTION, DEMONSTRATION],
-        out_keys=[(GROUP, "action")],
+        _Override(), in_keys=[ACTION, EXPERT_ACTION, DEMONSTRATION],
+        out_keys=[ACTION],
     )
     return TensorDictSequential(policy, override)

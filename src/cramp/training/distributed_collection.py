@@ -33,6 +33,7 @@ from torchrl.collectors.distributed import DistributedCollector
 
 from cramp.training.config import CollectorConfig
 from cramp.training.provenance import PolicyVersionTag, stamp_batch
+from cramp.training.workers import CollectorWorkerError, stop_processes, worker_threads
 
 # TorchRL's loop runs until this many frames; the learner decides when to stop.
 _UNBOUNDED_FRAMES = 2**62
@@ -86,8 +87,6 @@ class CrampDistributedCollector(DistributedCollector):
         return dead
 
     def iterator(self) -> Iterator[TensorDictBase]:
-        from cramp.training.collectors import CollectorWorkerError
-
         inner = super().iterator()
         while True:
             try:
@@ -111,8 +110,6 @@ class CrampDistributedCollector(DistributedCollector):
     def shutdown(self, timeout: float | None = None) -> None:
         if self._dead_workers():
             # The dead rank cannot acknowledge a shutdown; stop the others and drop the group.
-            from cramp.training.collectors import stop_processes
-
             jobs = list(getattr(self, "jobs", []))
             # Local ranks: terminate, join with a bound, kill what is left (never an open wait).
             stop_processes([job for job in jobs if hasattr(job, "terminate")])
@@ -145,8 +142,6 @@ def build_distributed_collector(
     }
     if col.slurm_partition:
         slurm["slurm_partition"] = col.slurm_partition
-    from cramp.training.collectors import worker_threads
-
     threads = worker_threads(col)
     return CrampDistributedCollector(
         [functools.partial(_rank_env, make, threads) for make in make_envs],

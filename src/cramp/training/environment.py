@@ -22,6 +22,7 @@ from typing import Any
 
 from torchrl.envs import RewardSum, TransformedEnv
 
+from cramp.contracts import EPISODE_REWARD, REWARD
 from cramp.models import ModelConfig, policy_transforms
 from cramp.training.config import ExpertConfig, TrainEnvConfig
 from cramp.training.curriculum_feedback import (
@@ -31,8 +32,6 @@ from cramp.training.curriculum_feedback import (
 )
 from cramp.training.demonstrations import DemonstrationTransform
 from cramp.training.preemption import requeue_signal
-
-EPISODE_REWARD = ("agents", "episode_reward")
 
 
 @dataclass
@@ -103,7 +102,7 @@ def make_training_env(
     num_agents = base.num_agents
     env = TransformedEnv(base, policy_transforms(model_cfg, num_agents))
     env.append_transform(
-        RewardSum(in_keys=[("agents", "reward")], out_keys=[EPISODE_REWARD], reset_keys=["_reset"])
+        RewardSum(in_keys=[REWARD], out_keys=[EPISODE_REWARD], reset_keys=["_reset"])
     )
     if spec is not None and instances is None:
         env.append_transform(CurriculumDrawTransform(base.batch_size[0]))

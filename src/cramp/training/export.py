@@ -22,6 +22,7 @@ from typing import Any
 
 import torch
 
+from cramp import __version__
 from cramp.models import build_policy
 from cramp.policy.checkpoint import exported_summary
 from cramp.policy.loading import resolve_checkpoint
@@ -109,8 +110,6 @@ def _provenance(
     command: str | None,
     notes: str | None,
 ) -> dict[str, str | int | float]:
-    import cramp
-
     record: dict[str, str | int | float] = {}
     previous = payload.get("provenance")
     if isinstance(previous, Mapping):  # re-exporting an exported file: keep its run's record
@@ -135,7 +134,7 @@ def _provenance(
         "parameters": int(parameters),
         "model_sha256": ckpt.payload_digest(model),
         "torch_version": str(torch.__version__),
-        "cramp_version": str(cramp.__version__),
+        "cramp_version": str(__version__),
     })
     return record
 

@@ -23,10 +23,10 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from cramp.contracts import EXPERT_ACTION
 from cramp.instances import Instance
 from cramp.models import ModelConfig, keys
 from cramp.objectives.imitation import STEP_VALID
-from cramp.objectives.loss import EXPERT_ACTION
 from cramp.training.config import TrainEnvConfig
 from cramp.training.environment import make_training_env
 

@@ -48,6 +48,7 @@ from torchrl.collectors.distributed import RayCollector
 
 from cramp.training.config import CollectorConfig, ConfigError
 from cramp.training.provenance import PolicyVersionTag, stamp_batch
+from cramp.training.workers import CollectorWorkerError, worker_threads
 
 RAY_NAMESPACE = "cramp"
 LOOPBACK = "127.0.0.1"
@@ -234,8 +235,6 @@ class CrampRayCollector(RayCollector):
 
     # -- errors ---------------------------------------------------------------------------
     def _worker_error(self, index: int, err: BaseException) -> Exception:
-        from cramp.training.collectors import CollectorWorkerError
-
         actor = self.remote_collectors[index] if index < len(self.remote_collectors) else None
         actor_id = actor._actor_id.hex() if actor is not None else "?"
         first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -245,8 +244,6 @@ class CrampRayCollector(RayCollector):
         )
 
     def _silent_error(self, indices: list[int]) -> Exception:
-        from cramp.training.collectors import CollectorWorkerError
-
         return CollectorWorkerError(
             f"ray collector worker(s) {sorted(indices)} sent nothing within "
             f"collector.timeout_s={self.timeout_s:g} s; the run stops, the last checkpoint is "
@@ -346,8 +343,6 @@ def build_ray_collector(
     owns = start_ray(col)
     try:
         _check_resources(col)
-        from cramp.training.collectors import worker_threads
-
         threads = worker_threads(col)
         remote = {
             "num_cpus": col.worker_num_cpus,
