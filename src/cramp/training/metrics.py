@@ -17,11 +17,10 @@ from typing import Any, TextIO
 import torch
 from tensordict import TensorDictBase
 
+from cramp.contracts import DEMONSTRATION, EPISODE_REWARD, GROUP
 from cramp.envs.config import REWARD_TERMS
 
 log = logging.getLogger(__name__)
-
-GROUP = "agents"
 
 
 def batch_metrics(batch: TensorDictBase) -> dict[str, float]:
@@ -41,7 +40,7 @@ def batch_metrics(batch: TensorDictBase) -> dict[str, float]:
         terminated = nxt.get("terminated").squeeze(-1)[done]
         length = nxt.get("step_count").squeeze(-1)[done].float()
         coll = nxt.get("episode_collisions")[done].float()
-        out["episode/return"] = float(nxt.get((GROUP, "episode_reward"))[done].mean())
+        out["episode/return"] = float(nxt.get(EPISODE_REWARD)[done].mean())
         out["episode/success_rate"] = float(terminated.float().mean())
         out["episode/length"] = float(length.mean())
         out["episode/makespan"] = (
@@ -52,8 +51,8 @@ def batch_metrics(batch: TensorDictBase) -> dict[str, float]:
         out["episode/collisions_bounds"] = float(coll[:, 2].mean())
         out["episode/collisions_total"] = float(coll.sum(-1).mean())
         out["episode/moves"] = float(nxt.get("episode_moves").squeeze(-1)[done].float().mean())
-    if "demonstration" in batch.keys():
-        out["demo/share"] = float(batch.get("demonstration").float().mean())
+    if DEMONSTRATION in batch.keys():
+        out["demo/share"] = float(batch.get(DEMONSTRATION).float().mean())
         failures = nxt.get("expert_failures")[..., -1, :]
         out["demo/expert_failures_total"] = float(failures.sum())
     return out

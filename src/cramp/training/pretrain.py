@@ -39,12 +39,13 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from cramp.contracts import EXPERT_ACTION
 from cramp.experts import demonstration
+from cramp.experts.registry import planner_spec
 from cramp.experts.shield import PIBTShield
 from cramp.instances import Instance, random_instance
 from cramp.models import ModelConfig, keys
 from cramp.objectives.imitation import RETURN, STEP_VALID, ImitationLoss
-from cramp.objectives.loss import EXPERT_ACTION
 from cramp.policy import ACTION_ORDER, Execution, acting_policy, shield_for
 from cramp.training.collectors import derive_seed
 from cramp.training.config import TrainEnvConfig
@@ -211,7 +212,8 @@ def _demonstration_set(kept: Sequence[tuple[Any, np.ndarray]], meta: dict[str, A
 
 
 def _options(planner: str, inflation: float) -> dict[str, Any]:
-    return {"inflation": inflation} if planner == "odrmstar" else {}
+    # Only the planners registered with an ``inflation`` option (ODrM*) get it.
+    return {"inflation": inflation} if "inflation" in planner_spec(planner).options else {}
 
 
 def _usable(demo: Any, max_steps: int) -> bool:
