@@ -24,7 +24,9 @@ SRC = Path(cramp.__file__).parent
 # entries before it. The entry points (last) may import anything below and each other, without
 # a cycle.
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("contracts",),
+    # config_tree imports nothing of cramp: the packages read their presets from conf/ with it;
+    # lazy holds the packages' shared lazy-attribute hook.
+    ("contracts", "config_tree", "lazy"),
     ("distances",),
     ("instances",),
     ("curriculum",),
@@ -37,7 +39,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("evaluation",),
     # Entry points: commands and the public facade.
     ("cramp", "planning", "train", "evaluate", "render", "report", "sweep_report", "export",
-     "bench", "pretrained", "config_tree"),
+     "bench", "pretrained"),
 )
 LAYER_OF = {unit: level for level, units in enumerate(LAYERS) for unit in units}
 ENTRY = len(LAYERS) - 1

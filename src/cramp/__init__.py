@@ -6,8 +6,9 @@ until something that needs it is touched).
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from cramp.lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -51,14 +52,4 @@ if TYPE_CHECKING:  # pragma: no cover
     from cramp.planning import solve
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        module_name, attr = _LAZY[name]
-        value = getattr(importlib.import_module(module_name), attr)
-    elif name in _SUBPACKAGES:
-        # `import cramp; cramp.instances.load_pico_set(...)` works without importing it first.
-        value = importlib.import_module(f"cramp.{name}")
-    else:
-        raise AttributeError(f"module 'cramp' has no attribute {name!r}")
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_exports("cramp", globals(), _LAZY, _SUBPACKAGES)

@@ -6,8 +6,9 @@ are used by the experts and must not pull torch in; only `make_env` / `CrampEnv`
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from cramp.lazy import lazy_exports
 
 _LAZY = {
     "make_env": ("cramp.envs.torchrl_env", "make_env"),
@@ -38,15 +39,4 @@ if TYPE_CHECKING:  # pragma: no cover
     from cramp.envs.torchrl_env import CrampEnv, make_env
 
 
-def __getattr__(name: str) -> Any:
-    try:
-        module_name, attr = _LAZY[name]
-    except KeyError:
-        raise AttributeError(f"module 'cramp.envs' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module_name), attr)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_exports("cramp.envs", globals(), _LAZY)

@@ -7,8 +7,7 @@ torch or matplotlib.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from cramp.lazy import lazy_exports
 
 _LAZY = {
     "EpisodeRecord": "cramp.evaluation.metrics",
@@ -34,15 +33,7 @@ _LAZY = {
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name: str) -> Any:
-    try:
-        module = _LAZY[name]
-    except KeyError:
-        raise AttributeError(f"module 'cramp.evaluation' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+# Each name lives under its own name in its module.
+__getattr__, __dir__ = lazy_exports(
+    "cramp.evaluation", globals(), {name: (module, name) for name, module in _LAZY.items()}
+)

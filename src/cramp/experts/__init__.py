@@ -8,8 +8,7 @@ kernels. ``demonstration`` (expert joint actions for imitation) lives in
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from cramp.lazy import lazy_exports
 
 _LAZY = {
     "Solution": ("cramp.experts.solution", "Solution"),
@@ -40,13 +39,4 @@ _SUBMODULES = {
 __all__ = [*_LAZY, *sorted(_SUBMODULES)]
 
 
-def __getattr__(name: str) -> Any:
-    if name in _SUBMODULES:
-        value = importlib.import_module(f"cramp.experts.{name}")
-    elif name in _LAZY:
-        module_name, attr = _LAZY[name]
-        value = getattr(importlib.import_module(module_name), attr)
-    else:
-        raise AttributeError(f"module 'cramp.experts' has no attribute {name!r}")
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_exports("cramp.experts", globals(), _LAZY, _SUBMODULES)
