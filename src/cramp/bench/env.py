@@ -1,4 +1,4 @@
-"""``python -m cramp.bench env``: agent-steps per second of the grid world (issue 2, Performance).
+"""``python -m cramp.bench env``: agent-steps per second of the grid world (docs/performance.md).
 
 Three measurements per configuration (map size x obstacle density x agents x envs x system),
 all with uniformly random actions and, by default, one thread:

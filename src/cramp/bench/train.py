@@ -1,4 +1,4 @@
-"""``python -m cramp.bench train``: learner throughput of the training loop (issue 4, "Bars").
+"""``python -m cramp.bench train``: learner throughput of the training loop (docs/performance.md).
 
 Frames/s here are *agent-steps consumed by the learner per second*: each iteration collects
 ``workers x envs x steps`` env-steps of ``num_agents`` agents, then updates on them; the rate is

@@ -1,5 +1,5 @@
 """Evaluation under the paper's protocol: suites, metrics, tables, plots and animations
-(Paper IV; issue 5). See docs/evaluation.md.
+(Paper IV). See docs/evaluation.md.
 
 Names are imported lazily so that ``cramp.evaluation.metrics`` (numpy only) does not pull in
 torch or matplotlib.

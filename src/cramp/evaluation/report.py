@@ -1,4 +1,4 @@
-"""Combine finished ``python -m cramp.evaluate`` output folders into one report (issue 8).
+"""Combine finished ``python -m cramp.evaluate`` output folders into one report.
 
 The paper's tables compare several methods on the same instances (Paper IV-C Table I, IV-D
 Table II, the POGEMA comparison), but each method is often evaluated in its own run: the policy

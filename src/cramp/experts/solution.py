@@ -48,7 +48,7 @@ def path_metrics(paths: np.ndarray, goals: np.ndarray) -> dict[str, int]:
 
 @dataclass
 class Solution:
-    """A planner's answer for one instance (issue 3).
+    """A planner's answer for one instance.
 
     ``paths`` is ``int64[T+1, A, 2]`` (``(row, col)`` at t = 0..T, ``paths[0]`` = starts) or
     ``None`` when the planner found nothing (time-out, infeasible instance). ``success`` is

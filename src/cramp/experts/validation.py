@@ -1,4 +1,4 @@
-"""An independent checker for joint paths (issue 3, "Validation and speed").
+"""An independent checker for joint paths.
 
 It shares no code with the planners: every rule is re-derived from the definitions of a valid
 MAPF plan on a 4-connected grid (paths start at the starts, end on the goals, move at most one

@@ -8,7 +8,7 @@ Euclidean distance computed from the offsets. ``L`` TAGConv layers (the paper's 
 agent's message summary.
 
 All ``[*B] x A`` graphs are processed as one disjoint union (index arithmetic, no vmap and no
-``pyg-lib``; notes, pitfalls 4 and 7). Only the ego's view enters, so the output stays
+``pyg-lib``). Only the ego's view enters, so the output stays
 decentralised: an agent outside the view cannot change it.
 """
 

@@ -95,7 +95,7 @@ def make_primer(model_cfg: ModelConfig, num_agents: int) -> TensorDictPrimer:
     """Zero-initialised ``("agents","recurrent_state_h"/"_c")`` of shape ``[A, layers, hidden]``.
 
     ``reset_key="_reset"`` is required: the env has a root and a per-agent reset key, and the
-    primer must follow the root one (notes, pitfall 3).
+    primer must follow the root one.
     """
     if num_agents < 1:
         raise ValueError(f"make_primer: num_agents must be >= 1, got {num_agents}")
@@ -118,6 +118,6 @@ def policy_transforms(model_cfg: ModelConfig, num_agents: int) -> Compose:
     """The env transforms the policy needs: ``InitTracker`` (root ``is_init``) and the primer.
 
     Append them to the env (``TransformedEnv(env, policy_transforms(...))``) and build the
-    collector with ``auto_register_policy_transforms=False`` (notes, pitfall 2).
+    collector with ``auto_register_policy_transforms=False`` (so they are not registered twice).
     """
     return Compose(InitTracker(), make_primer(model_cfg, num_agents))

@@ -1,4 +1,4 @@
-"""Behaviour cloning on recorded expert episodes (paper III-C, offline; issue 8 "pretraining").
+"""Behaviour cloning on recorded expert episodes (paper III-C, offline).
 
 The online objective (:class:`cramp.objectives.CrampLoss`) learns from demonstrations mixed
 into RL batches. Offline pretraining instead trains on whole expert episodes replayed through

@@ -1,7 +1,7 @@
 """Advantage and return targets from a TorchRL value estimator (paper III-B, eq. 4).
 
 The critic is recurrent and holds a GNN, so the estimators run with ``deactivate_vmap=True``
-(notes, pitfall 4) inside ``set_recurrent_mode(True)``, on ``[*B, T]`` batches with the
+inside ``set_recurrent_mode(True)``, on ``[*B, T]`` batches with the
 per-agent keys nested under ``"agents"``.
 """
 
@@ -51,7 +51,7 @@ def compute_advantage(estimator: ValueEstimatorBase, batch: TensorDictBase) -> T
     """Run ``estimator`` on a collected ``[*B, T]`` batch; returns it with advantage/targets.
 
     Any ``state_value`` stored at collection is dropped first: the estimator stacks root and
-    ``next`` and fails when only the root holds it (notes, pitfall 5).
+    ``next`` and fails when only the root holds it.
     """
     if batch.ndim < 1:
         raise ValueError("compute_advantage needs a batch with a time dim, got a 0-d tensordict")

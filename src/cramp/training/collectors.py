@@ -1,4 +1,4 @@
-"""TorchRL collectors for training (issue 4, "Collectors"; notes 2.6, pitfalls 2, 10-14, 18).
+"""TorchRL collectors for training (docs/training.md, "Collectors").
 
 ``sync``: ``MultiSyncCollector`` (A2C: every batch holds all workers' envs, stacked);
 ``async``: ``MultiAsyncCollector`` (A3C flavour: each batch comes from whichever worker is
@@ -6,7 +6,7 @@ ready, so the learner never waits for the slowest one); ``single``: one in-proce
 ``Collector`` (debugging, profiling, bit-exact resume); ``ray`` (TorchRL ``RayCollector``,
 :mod:`cramp.training.ray_collection`) and ``distributed`` (TorchRL ``DistributedCollector`` over
 torch.distributed, :mod:`cramp.training.distributed_collection`) scale out to many machines
-(issue 7). The remote kinds end the collection policy with a
+(docs/scaling.md). The remote kinds end the collection policy with a
 :class:`~cramp.training.provenance.PolicyVersionTag`, so their frames carry the worker id and
 the policy version (docs/scaling.md).
 

@@ -1,4 +1,5 @@
-"""``collector=distributed``: TorchRL's ``DistributedCollector`` over torch.distributed (issue 7).
+"""``collector=distributed``: TorchRL's ``DistributedCollector`` over torch.distributed
+(docs/scaling.md).
 
 For clusters without Ray. The learner is rank 0; each worker is a rank that runs a TorchRL
 ``Collector`` over one batched cramp env and sends its rollouts to rank 0 as tensors (gloo).

@@ -2,7 +2,7 @@
 
 :func:`make_training_env` is a module-level function of plain, picklable arguments, so
 ``functools.partial(make_training_env, ...)`` can be shipped to spawned worker processes
-(torchrl sets the ``spawn`` start method; notes, pitfall 10).
+(torchrl sets the ``spawn`` start method).
 
 With a curriculum (Paper III-G), the envs draw from a `CurriculumSampler`
 (`cramp.training.curriculum_feedback`). The collectors hand each worker ``cfg.env`` unchanged.

@@ -1,4 +1,4 @@
-"""Export a training checkpoint as a small, policy-only file (issue 8, "Ship the weights").
+"""Export a training checkpoint as a small, policy-only file.
 
 A training checkpoint carries the optimizer, the loss module (a second copy of the network), the
 RNG streams and the counters; a user who only wants to *run* the policy needs the network and
@@ -31,7 +31,7 @@ from cramp.training import checkpoint as ckpt
 
 __all__ = ["DTYPES", "MAX_POLICY_BYTES", "export_policy", "exported_summary"]
 
-# The repository ships the weights in git, so the file is kept small (issue 8: at most 20 MB).
+# The repository ships the weights in git, so the file is kept small (at most 20 MB).
 MAX_POLICY_BYTES = 20 * 1024 * 1024
 
 DTYPES: dict[str, torch.dtype] = {

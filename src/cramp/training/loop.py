@@ -460,7 +460,8 @@ class Trainer:
                 row.update(batch_metrics(batch))
                 if self.curriculum is not None:
                     row.update(self.curriculum.after_batch(batch, round=self.iteration))
-                row.update(collection_metrics(batch))  # worker ids, policy staleness (issue 7)
+                # Worker ids and policy staleness (docs/scaling.md).
+                row.update(collection_metrics(batch))
                 row.update({
                     "iteration": self.iteration,
                     "frames": self.frames,

@@ -1,5 +1,5 @@
-"""Offline imitation pretraining on a generated set of expert demonstrations (paper III-C;
-issue 8, "offline imitation pretraining ... then RL fine-tuning").
+"""Offline imitation pretraining on a generated set of expert demonstrations (paper III-C: the
+policy imitates the expert offline, then RL fine-tunes it; docs/training.md "Pretraining").
 
 Three steps, each a function:
 

@@ -1,4 +1,4 @@
-"""Where each collected frame came from: worker id and policy version (issue 7).
+"""Where each collected frame came from: worker id and policy version (docs/scaling.md).
 
 With remote collectors (Ray actors, torch.distributed ranks) the workers act with a *copy* of
 the policy that is refreshed through TorchRL's weight-sync schemes, so a batch may have been

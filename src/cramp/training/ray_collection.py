@@ -1,4 +1,4 @@
-"""``collector=ray``: collection in Ray actors with TorchRL's ``RayCollector`` (issue 7).
+"""``collector=ray``: collection in Ray actors with TorchRL's ``RayCollector`` (docs/scaling.md).
 
 Each worker is one Ray actor holding a TorchRL ``Collector`` over one batched cramp env
 (``envs_per_worker`` instances) and a copy of the collection policy. Weights reach the actors
