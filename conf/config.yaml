@@ -2,6 +2,8 @@
 # The embedded default trains on a laptop CPU: 10x10 maps, 4 agents, obstacle density 0.1.
 defaults:
   - _self_
+  # Offline imitation pretraining before RL (conf/pretrain/default.yaml; pretrain.episodes=0: off).
+  - pretrain: default
   - env: default
   - model: default
   - loss: default
@@ -58,51 +60,3 @@ hydra:
       # fresh directory starts fresh). Command-line values win over these.
       seed: ${seed}
       resume: "true"
-
-# Offline imitation pretraining before RL (docs/training.md "Pretraining"): behaviour cloning
-# on expert demonstrations of the env's distribution, then DAgger rounds, within max_minutes;
-# RL fine-tuning with demonstrations (expert.p_demo) follows at finetune_lr.
-pretrain:
-  episodes: 3000
-  epochs: 3
-  dagger_rounds: 1000
-  dagger_episodes: 64
-  max_minutes: 13.0
-  batch_episodes: 64
-  lr: 0.002
-  finetune_lr: 3.0e-05
-  planner: odrmstar
-  time_limit: 5.0
-  dagger_time_limit: 1.0
-  dataset: null
-  only: false
-  ema_decay: 0.995
-  critic_coeff: 0.5
-  critic_warmup_iterations: 50
-  # Several instance distributions at once: a list of {size, density, num_agents} mappings,
-  # each optionally with planner, episodes, max_steps (defaults: the keys above, env.max_steps).
-  # One demonstration cache per component in the directory `dataset` (null: the run dir);
-  # DAgger round r plays component r mod K. Empty: train on `env` alone.
-  mixture: []
-  # Model weights to start from on a fresh run (checkpoint file or run dir; same model config).
-  init_from: null
-  # >0: a DAgger round trains on its new batches plus a seeded sample of older ones, this many
-  # in all (0: one epoch over every batch so far, slower with every round).
-  round_batches: 32
-  # null or lacam / odrmstar: labels the demonstrations and DAgger states `planner` does not
-  # solve in its limit (LaCAM behind ODrM* answers dense teams in ms); labels counted by source.
-  fallback_planner: null
-  # Hard-state relabelling in every DAgger round (0: off): every relabel_every steps the
-  # relabel_planner solves the policy's state; each episode's worst window (more than
-  # relabel_threshold steps lost against the expert) becomes an expert episode from there,
-  # at most relabel_share of all batches.
-  relabel_every: 0
-  relabel_threshold: 3
-  relabel_share: 0.25
-  relabel_planner: lacam
-  relabel_time_limit: 2.0
-  # How the policy acts in the DAgger rounds: greedy or sample (at dagger_temperature),
-  # through the CS-PIBT shield or not (train for the execution that will be shipped).
-  dagger_decode: greedy
-  dagger_temperature: 1.0
-  dagger_shield: false

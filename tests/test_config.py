@@ -25,7 +25,7 @@ def _compose(*overrides: str):
 def test_every_group_exists() -> None:
     assert set(GROUPS) == {
         "checkpoint", "collector", "curriculum", "env", "eval", "experiment", "expert", "logger",
-        "loss", "model", "optim",
+        "loss", "model", "optim", "pretrain",
     }
 
 

@@ -183,10 +183,9 @@ def test_phase_headlines_go_through_the_cramp_loggers(tmp_path, caplog, capsys, 
     from hydra import compose, initialize_config_dir
 
     from cramp.config_tree import config_dir
-    from cramp.training.config import build_config, register_schema_defaults
+    from cramp.training.config import build_config
     from cramp.training.loop import run_training
 
-    register_schema_defaults()  # env/model/loss "default" (what importing cramp.train does)
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
         raw = compose(config_name="config", overrides=[
             "experiment=smoke", "total_frames=128", "logger.tensorboard=false"])

@@ -1,7 +1,7 @@
 # A2C: TorchRL MultiSyncCollector, env batches in worker processes.
-kind: sync
-num_workers: 2
-envs_per_worker: 8
-steps_per_batch: 32
-timeout_s: 60.0
-reset_each_batch: false
+kind: sync                    # sync | async | single | ray | distributed (schema: cramp.training.config.CollectorConfig)
+num_workers: 2                # worker processes (int >= 1; single: ignored, one in-process)
+envs_per_worker: 8            # envs (int >= 1) batched in each worker
+steps_per_batch: 32           # steps (int >= 1) per env per batch (paper T = 256)
+timeout_s: 60.0               # seconds a silent worker may take before the run ends with an error
+reset_each_batch: false       # switch: every batch starts fresh episodes (bit-exact resume with single)

@@ -1,4 +1,5 @@
-# Paper sizes (Paper III-B, III-F, Fig. 3): CNN -> 512, LSTM 512, GNN -> 128.
+# Paper sizes (Paper III-B, III-F, Fig. 3): CNN -> 512, LSTM 512, GNN -> 128. The conv widths
+# follow PRIMAL, whose network Fig. 3 reproduces (RNN_SIZE/4 and RNN_SIZE/2 channels).
 # 4 = PRIMAL's view (the paper's); 8 needs env.heuristic_channels=true (cost-to-go channels).
 observation_channels: 4
 conv_channels: [128, 256]

@@ -28,15 +28,6 @@ EXIT_CONFIG = 2
 EXIT_WORKER = 3
 
 
-def _register() -> None:
-    from cramp.training.config import register_schema_defaults
-
-    register_schema_defaults()
-
-
-_register()
-
-
 def _has_checkpoints(directory: Path) -> bool:
     from cramp.training import checkpoint as ckpt
 

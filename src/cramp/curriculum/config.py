@@ -1,14 +1,17 @@
 """Configuration of the boosted curriculum (Paper III-G) and its presets.
 
 A plain dataclass, so Hydra (or any caller) builds it from a mapping (`CurriculumConfig.from_dict`);
-this module never imports Hydra or torch. ``validate()`` reports every invalid field at once,
+this module never imports Hydra or torch (the presets are read from ``conf/curriculum/`` with
+OmegaConf on first use). ``validate()`` reports every invalid field at once,
 including levels whose ranges could not hold the agents (checked up to the level where every
 bound has reached its cap, so no infeasible level can turn up hours into a run).
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -83,29 +86,26 @@ class CurriculumConfig:
     stats_window: int = 1000
 
     # -- construction ---------------------------------------------------------------------------
+    # The presets are the files conf/curriculum/<name>.yaml (the training command's
+    # curriculum=<name>); their num_agents there follows env.num_agents, so here it is the
+    # dataclass default (paper, fixed) or four (small) unless given.
     @classmethod
     def paper(cls, **overrides: Any) -> CurriculumConfig:
-        """Paper III-G: the formulas above, 50k episodes per level, n <- 1.5 n."""
-        return cls.from_dict(overrides)
+        """Paper III-G (``conf/curriculum/boosted.yaml``): the formulas above, 50k episodes
+        per level, n <- 1.5 n."""
+        return cls.from_dict({**_preset_fields("boosted"), **overrides})
 
     @classmethod
     def small(cls, **overrides: Any) -> CurriculumConfig:
-        """CPU scale: sizes 8..20, densities 0..0.3, four agents, levels every few hundred
-        episodes at most (same rules, smaller constants)."""
-        base: dict[str, Any] = dict(
-            density_lo_step=0.05, density_lo_max=0.1,
-            density_hi_base=0.1, density_hi_step=0.05, density_hi_max=0.3,
-            size_lo_base=8, size_lo_step=2, size_lo_max=12,
-            size_hi_base=12, size_hi_step=2, size_hi_max=20,
-            num_agents=4, patience=20, max_episodes_per_level=500,
-            reward_window=10, poor_min_history=10, buffer_size=32, stats_window=200,
-        )  # fmt: skip
-        return cls.from_dict({**base, **overrides})
+        """CPU scale (``conf/curriculum/small.yaml``): sizes 8..20, densities 0..0.3, four
+        agents, levels every few hundred episodes at most (same rules, smaller constants)."""
+        return cls.from_dict({**_preset_fields("small"), "num_agents": 4, **overrides})
 
     @classmethod
     def fixed(cls, **overrides: Any) -> CurriculumConfig:
-        """One size/density range for the whole run, no boosting (PICO-like random worlds)."""
-        return cls.from_dict({"kind": "fixed", "resample_prob": 0.0, **overrides})
+        """One size/density range for the whole run, no boosting (PICO-like random worlds;
+        ``conf/curriculum/fixed.yaml``)."""
+        return cls.from_dict({**_preset_fields("fixed"), **overrides})
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> CurriculumConfig:
@@ -275,6 +275,22 @@ PRESETS = {
     "fixed": CurriculumConfig.fixed,
 }
 """Preset name -> constructor accepting field overrides as keywords."""
+
+
+@functools.cache
+def _preset_file(name: str) -> dict[str, Any]:
+    from cramp.config_tree import load_option
+
+    node = load_option("curriculum", name)
+    node.pop("per_batch_size", None)  # the training side's key, not a CurriculumConfig field
+    if isinstance(node.get("num_agents"), str):  # ${env.num_agents}: the caller's team size
+        node.pop("num_agents")
+    return node
+
+
+def _preset_fields(name: str) -> dict[str, Any]:
+    """The CurriculumConfig fields of ``conf/curriculum/<name>.yaml`` (a fresh copy)."""
+    return copy.deepcopy(_preset_file(name))
 
 
 def _is_int(value: Any) -> bool:

@@ -1,12 +1,17 @@
 """Widths and switches of the CRAMP policy network (paper III-B, III-F, Fig. 3).
 
-Pure dataclass: no torch, no hydra, so the training config schema can reuse it as is.
+Pure dataclass: no torch, no hydra, so the training config schema can reuse it as is. The
+presets are the ``conf/model/*.yaml`` files (`MODEL_PRESETS`, read with OmegaConf on first
+use).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
+
+from cramp.config_tree import OptionPresets
 
 __all__ = ["ModelConfig", "MODEL_PRESETS", "model_preset"]
 
@@ -89,29 +94,19 @@ class ModelConfig:
         return self.gnn_dims[-1] if self.use_gnn else 0
 
 
-# Paper sizes: CNN to 512, LSTM 512, GNN to 128 (III-B, III-F). The conv widths follow PRIMAL,
-# whose network CRAMP's Fig. 3 reproduces (RNN_SIZE/4 and RNN_SIZE/2 channels).
-_CRAMP = ModelConfig(
-    conv_channels=(128, 256),
-    goal_embedding=12,
-    feature_dim=512,
-    lstm_hidden=512,
-    gnn_dims=(128, 128),
-    gnn_hops=2,
-    head_hidden=(512,),
-)
+def _from_yaml(values: dict) -> ModelConfig:
+    return ModelConfig(**values)
 
-MODEL_PRESETS: dict[str, ModelConfig] = {
-    # CPU-sized default (see docs/model.md for its speed on this 2-core box).
-    "default": ModelConfig(),
-    "cramp": _CRAMP,
-    "cramp_no_gnn": dataclasses.replace(_CRAMP, use_gnn=False),
-    "no_gnn": ModelConfig(use_gnn=False),
-}
+
+MODEL_PRESETS: Mapping[str, ModelConfig] = OptionPresets("model", _from_yaml)
+"""Option name -> config, read from ``conf/model/*.yaml`` (the one source; ``default`` is the
+CPU-sized network, ``cramp`` the paper's sizes, ``cramp_no_gnn`` / ``no_gnn`` the "w/o GNN"
+ablation at either size, ``tiny`` the CI network)."""
 
 
 def model_preset(name: str) -> ModelConfig:
-    """A fresh copy of a named preset: ``default``, ``cramp``, ``cramp_no_gnn``, ``no_gnn``."""
+    """A fresh copy of a named preset: ``default``, ``cramp``, ``cramp_no_gnn``, ``no_gnn``,
+    ``tiny`` (the ``conf/model/<name>.yaml`` options)."""
     try:
         return dataclasses.replace(MODEL_PRESETS[name])
     except KeyError:

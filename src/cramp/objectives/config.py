@@ -1,12 +1,16 @@
 """Coefficients of the CRAMP multi-loss objective and its value estimator (paper III-B, III-C).
 
-Pure dataclass: no torch, no hydra.
+Pure dataclass: no torch, no hydra. The presets are the ``conf/loss/*.yaml`` files
+(`LOSS_PRESETS`, read with OmegaConf on first use).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
+
+from cramp.config_tree import OptionPresets
 
 __all__ = ["LossConfig", "LOSS_PRESETS", "loss_preset", "VALUE_ESTIMATORS"]
 
@@ -89,15 +93,19 @@ class LossConfig:
         return self
 
 
-LOSS_PRESETS: dict[str, LossConfig] = {
-    "cramp": LossConfig(),
-    # PRIMAL's ACNet.py: 0.5 value + policy + 0.5 valid - 0.01 entropy + 0.5 blocking.
-    "primal": LossConfig(critic_coeff=0.5, valid_coeff=0.5, entropy_coeff=0.01, blocking_coeff=0.5),
-}
+def _from_yaml(values: dict) -> LossConfig:
+    return LossConfig(**values)
+
+
+LOSS_PRESETS: Mapping[str, LossConfig] = OptionPresets("loss", _from_yaml)
+"""Option name -> config, read from ``conf/loss/*.yaml`` (the one source): ``default`` and
+``cramp`` the paper's coefficients, ``primal`` PRIMAL's (ACNet.py: 0.5 value + policy + 0.5
+valid - 0.01 entropy + 0.5 blocking), ``gae`` the paper's with GAE advantages."""
 
 
 def loss_preset(name: str) -> LossConfig:
-    """Return a fresh copy of a named preset (``cramp``, ``primal``)."""
+    """Return a fresh copy of a named preset (``cramp``, ``primal``, ``gae``, ``default``: the
+    ``conf/loss/<name>.yaml`` options)."""
     try:
         return dataclasses.replace(LOSS_PRESETS[name])
     except KeyError:

@@ -8,7 +8,10 @@ OmegaConf's structured configs because OmegaConf stops at the first bad value.
 
 The ``env`` and ``model`` groups reuse the env and model packages' own dataclasses
 (:class:`cramp.envs.config.EnvConfig`, :class:`cramp.models.config.ModelConfig`) so there is one
-definition of each field; ``loss`` reuses :class:`cramp.objectives.LossConfig`.
+definition of each field; ``loss`` reuses :class:`cramp.objectives.LossConfig`. The values
+(defaults included) live only in the YAML files, ``conf/<group>/<option>.yaml``;
+tests/test_config_yaml.py checks every option's keys against these schemas and the default
+options' values against the dataclass defaults.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from typing import Any
 from cramp.envs.config import EnvConfig
 from cramp.experts.registry import planners
 from cramp.models.config import ModelConfig
+from cramp.objectives.config import LossConfig
 
 __all__ = [
     "CheckpointConfig",
@@ -574,7 +578,7 @@ class TrainConfig:
     deterministic: bool = False
     env: TrainEnvConfig = field(default_factory=TrainEnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
-    loss: Any = None
+    loss: LossConfig = field(default_factory=LossConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -586,31 +590,16 @@ class TrainConfig:
     # cramp.curriculum.CurriculumConfig plus ``per_batch_size``; null trains on env.size/density.
     curriculum: dict[str, Any] | None = None
 
-    def __post_init__(self) -> None:
-        if self.loss is None:
-            self.loss = loss_config_class()()
-
 
 def register_schema_defaults() -> None:
-    """Store ``env/default``, ``model/default`` and ``loss/default`` in Hydra's ConfigStore as
-    plain mappings generated from the dataclass defaults, so there is one source for them and
-    ``model.lstm_hidden=256`` style overrides find their keys. Values are validated later, all
-    at once, by :func:`build_config` (a typed node would stop at the first bad value)."""
-    from hydra.core.config_store import ConfigStore
-
-    store = ConfigStore.instance()
-    for group, node in (
-        ("env", TrainEnvConfig()),
-        ("model", ModelConfig()),
-        ("loss", loss_config_class()()),
-    ):
-        store.store(group=group, name="default", node=to_plain_dict(node))
+    """Kept for callers of the old API; does nothing. The ``env``, ``model``, ``loss`` and
+    ``pretrain`` defaults are YAML files now (``conf/<group>/default.yaml``), checked against
+    these dataclasses by tests/test_config_yaml.py, so nothing is registered at start-up."""
 
 
 def loss_config_class() -> type:
-    """The loss package's config dataclass (imported late: it pulls in torch)."""
-    from cramp.objectives import LossConfig
-
+    """The loss package's config dataclass, the type of ``TrainConfig.loss`` (kept for callers
+    from when that field was untyped)."""
     return LossConfig
 
 
@@ -712,8 +701,6 @@ def _to_dataclass(value: Any, cls: type, path: str, errors: list[str]) -> Any:
     for name in fields:
         if name in value:
             kwargs[name] = _convert(value[name], hints[name], _join(path, name), errors)
-    if cls is TrainConfig:
-        kwargs["loss"] = _to_dataclass(value.get("loss"), loss_config_class(), "loss", errors)
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as err:
