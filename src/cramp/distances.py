@@ -30,22 +30,25 @@ _MOVE_COL = np.array([d_col for _, d_col in MOVE_DELTA_TUPLES], dtype=np.int64)
 
 
 @numba.njit(cache=True)
-def _bfs_into(
+def _flood(
     obstacles: np.ndarray,
     source_row: int,
     source_col: int,
     out: np.ndarray,
     queue: np.ndarray,
+    label: int,
 ) -> None:
-    """Fill ``out`` (pre-set to UNREACHABLE) with BFS distances from one source cell.
+    """Breadth-first flood from one free source cell over the cells of ``out`` that hold -1
+    (not yet reached): each reached cell gets its BFS distance from the source (``label`` < 0)
+    or the constant ``label`` (>= 0, component labelling).
 
     ``queue`` is scratch space of at least H*W flat indices, reused across calls so the batched
-    version allocates once.
+    callers allocate once.
     """
     height, width = obstacles.shape
     drow = _MOVE_ROW
     dcol = _MOVE_COL
-    out[source_row, source_col] = 0
+    out[source_row, source_col] = 0 if label < 0 else label
     queue[0] = source_row * width + source_col
     head = 0
     tail = 1
@@ -54,7 +57,7 @@ def _bfs_into(
         head += 1
         row = flat // width
         col = flat - row * width
-        next_distance = out[row, col] + 1
+        value = out[row, col] + 1 if label < 0 else label
         for k in range(4):
             r = row + drow[k]
             c = col + dcol[k]
@@ -62,9 +65,21 @@ def _bfs_into(
                 continue
             if obstacles[r, c] or out[r, c] != -1:
                 continue
-            out[r, c] = next_distance
+            out[r, c] = value
             queue[tail] = r * width + c
             tail += 1
+
+
+@numba.njit(cache=True)
+def _bfs_into(
+    obstacles: np.ndarray,
+    source_row: int,
+    source_col: int,
+    out: np.ndarray,
+    queue: np.ndarray,
+) -> None:
+    """Fill ``out`` (pre-set to UNREACHABLE) with BFS distances from one source cell."""
+    _flood(obstacles, source_row, source_col, out, queue, -1)
 
 
 @numba.njit(cache=True)
@@ -83,8 +98,6 @@ def _label_components(obstacles: np.ndarray) -> np.ndarray:
     height, width = obstacles.shape
     labels = np.full((height, width), -1, dtype=np.int32)
     queue = np.empty(height * width, dtype=np.int64)
-    drow = _MOVE_ROW
-    dcol = _MOVE_COL
     next_label = 0
     # Row-major scan: components are numbered in the order of their first (top-left-most) cell,
     # which makes the labelling deterministic and independent of anything but the grid.
@@ -92,25 +105,7 @@ def _label_components(obstacles: np.ndarray) -> np.ndarray:
         for start_col in range(width):
             if obstacles[start_row, start_col] or labels[start_row, start_col] != -1:
                 continue
-            labels[start_row, start_col] = next_label
-            queue[0] = start_row * width + start_col
-            head = 0
-            tail = 1
-            while head < tail:
-                flat = queue[head]
-                head += 1
-                row = flat // width
-                col = flat - row * width
-                for k in range(4):
-                    r = row + drow[k]
-                    c = col + dcol[k]
-                    if r < 0 or r >= height or c < 0 or c >= width:
-                        continue
-                    if obstacles[r, c] or labels[r, c] != -1:
-                        continue
-                    labels[r, c] = next_label
-                    queue[tail] = r * width + c
-                    tail += 1
+            _flood(obstacles, start_row, start_col, labels, queue, next_label)
             next_label += 1
     return labels
 
