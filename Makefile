@@ -1,11 +1,12 @@
 # Two entry points that set everything up on a fresh machine with only Python:
 #   make run   -> creates .venv on first use, then runs the main job
-#   make test  -> creates .venv on first use, then runs the test suite
+#   make test  -> creates .venv on first use, then runs ruff, mypy and the fast tests
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 # The CPU build of torch 2.13 is what the project is developed and tested with.
 TORCH_SPEC ?= torch==2.13.0
+# Slow tests stay out: on a 2-core machine they alone take over half an hour (README, Development).
 PYTEST_ARGS ?= -m "not slow" -n 2
 
 .PHONY: run test lint bench clean-venv
@@ -25,6 +26,7 @@ run: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	$(PY) -m ruff check src tests
+	$(PY) -m mypy
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 lint: $(VENV)/.installed

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 
 def config_dir(*parts: str) -> str:
@@ -54,7 +54,7 @@ def load_option(group: str, name: str) -> dict[str, Any]:
     defaults = node.pop("defaults", [])
     if "_self_" not in defaults:
         defaults = [*defaults, "_self_"]
-    merged = OmegaConf.create({})
+    merged: Any = OmegaConf.create({})
     for entry in defaults:
         if not isinstance(entry, str):
             raise ValueError(f"{path}: defaults entry {entry!r} leaves the {group} group")
@@ -62,7 +62,7 @@ def load_option(group: str, name: str) -> dict[str, Any]:
         merged = OmegaConf.merge(merged, OmegaConf.create(part))
     plain = OmegaConf.to_container(merged, resolve=False)
     assert isinstance(plain, dict)
-    return plain
+    return cast(dict[str, Any], plain)  # YAML mapping keys
 
 
 class OptionPresets(Mapping[str, Any]):

@@ -16,7 +16,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
@@ -32,7 +32,7 @@ def build_config(raw: dict[str, Any]) -> Any:
 
     planners = raw.get("planner")
     planners = [planners] if isinstance(planners, str) else list(planners or [])
-    suite = raw.get("suite")
+    suite: Any = raw.get("suite")
     options = raw.get(suite) if isinstance(raw.get(suite), dict) else {}
     return EvaluationConfig(
         suite=suite,
@@ -115,8 +115,13 @@ def _refuse(problems: Sequence[str]) -> None:
     sys.exit(EXIT_CONFIG)
 
 
+def _plain(composed: Any, *, resolve: bool) -> dict[str, Any]:
+    """The composed config (a DictConfig) as a plain dict."""
+    return cast(dict[str, Any], OmegaConf.to_container(composed, resolve=resolve))
+
+
 def _check_composed(composed: Any) -> list[str]:
-    return evaluation_problems(OmegaConf.to_container(composed, resolve=False))
+    return evaluation_problems(_plain(composed, resolve=False))
 
 
 def _use_inference_threads() -> None:
@@ -140,7 +145,7 @@ def main(raw: DictConfig) -> None:
     from cramp.evaluation.runner import evaluate, write_outputs
     from cramp.policy.checkpoint import CheckpointError
 
-    plain = OmegaConf.to_container(raw, resolve=True)
+    plain = _plain(raw, resolve=True)
     problems = evaluation_problems(plain)
     if problems:
         _refuse(problems)

@@ -135,6 +135,7 @@ def render(options: dict[str, Any]) -> list[str]:
                 provider = baseline_provider(str(planner), seed=int(options["seed"]))
             record = run_policy_on_set(provider, instance_set, device=options["device"])[0]
         outcome = f"{record.makespan} steps" if record.success else f"failed ({cap} steps)"
+        assert record.paths is not None  # a run keeps its episodes' paths
         episodes.append(Episode(record.paths, f"{planner}: {outcome}"))
     written = []
     stem = str(options["out"])

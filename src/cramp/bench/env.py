@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -120,7 +121,7 @@ def set_threads(threads: int) -> None:
     import torch
 
     torch.set_num_threads(threads)
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
 
 
 def best_of(run: Callable[[], int], repeats: int, clock: str) -> Timing:
@@ -186,7 +187,7 @@ def time_env(config: Config, steps: int, warmup: int, repeats: int, seed: int,
 
     from cramp.envs import make_env
 
-    options = {} if config.blocking is None else {"blocking": config.blocking}
+    options: dict[str, Any] = {} if config.blocking is None else {"blocking": config.blocking}
     env = make_env(num_envs=config.envs, num_agents=config.agents, size=config.size,
                    density=config.density, seed=seed, max_steps=max_steps,
                    collision_system=config.system, **options)

@@ -252,10 +252,11 @@ def run(args: argparse.Namespace, records: list[dict[str, Any]] | None = None) -
         else f"Random {args.size}x{args.size} maps, {args.instances or 20} instances per cell, "
         f"seed {args.seed}"
     )
-    options = ", ".join(f"{k}={v!r}" for k, v in args.lacam_options.items())
+    lacam_options = ", ".join(f"{k}={v!r}" for k, v in args.lacam_options.items())
     lines = [
         f"{source}; time limit {args.time_limit:g} s; ODrM* inflation {args.inflation:g}; "
-        f"lacam options: {options or 'defaults'}; {platform.processor() or platform.machine()}, "
+        f"lacam options: {lacam_options or 'defaults'}; "
+        f"{platform.processor() or platform.machine()}, "
         f"{len(os.sched_getaffinity(0))} usable core(s), Python {platform.python_version()}.",
         "",
         "| planner | set | solved | all p50 / p90 / p99 / max s | solved p50 / p90 / p99 / "

@@ -113,9 +113,9 @@ def episode_times(checkpoint: str | None, size: int, density: float, agents: int
     instance = random_instance(size, density, agents, np.random.default_rng(seed))
     walls: dict[tuple[str, int], list[float]] = {c: [] for c in configs}
     cpus: dict[tuple[str, int], list[float]] = {c: [] for c in configs}
-    steps: dict[tuple[str, int], int] = {}
+    steps: dict[tuple[str, int], int | None] = {}
 
-    def play(config: tuple[str, int]) -> tuple[float, float, int]:
+    def play(config: tuple[str, int]) -> tuple[float, float, int | None]:
         path, threads = config
         with _fast_path(path == "fast"):
             wall, cpu = time.perf_counter(), time.process_time()

@@ -117,7 +117,9 @@ class CurriculumConfig:
             raise ValueError(
                 f"unknown curriculum field(s) {unknown}; known fields: {sorted(known)}"
             )
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        values: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in data.items()
+        }
         return cls(**values).validate()
 
     def to_dict(self) -> dict[str, Any]:

@@ -281,7 +281,7 @@ def _search(cell_state, steps, h, start, goal, band, cutoff, exhaust, seen, base
     """
     level = np.int64(h[start])
     if level < band:
-        return level
+        return int(level)
     if level > cutoff:
         return -2
     seen[start] = base + level
@@ -306,7 +306,7 @@ def _search(cell_state, steps, h, start, goal, band, cutoff, exhaust, seen, base
             expanded += 1
             hu = h[_u(u)]
             if hu < band:
-                return level
+                return int(level)
             for step in steps:
                 v = u + step
                 toward = h[_u(v)] < hu
@@ -530,7 +530,7 @@ def _blocking_kernel(obstacles, heights, widths, positions, goals, occupancy, ma
                         label = True
                         break
                     continue
-                band_after = min(band, np.int64(h[ego]))
+                band_after = min(np.int64(band), np.int64(h[ego]))
                 if through >= 0:
                     bound = through
                 elif g_found:
@@ -717,7 +717,8 @@ def blocking_labels_reference(
             for k in inside:
                 if k != j:
                     world[tuple(positions[k])] = True
-            start, goal = tuple(int(v) for v in positions[j]), tuple(int(v) for v in goals[j])
+            start = (int(positions[j][0]), int(positions[j][1]))
+            goal = (int(goals[j][0]), int(goals[j][1]))
             before = _reference_distance(world, goal, start)
             world[row, col] = True
             after = _reference_distance(world, goal, start)

@@ -382,9 +382,9 @@ def _observe_kernel(
             num_keys = 0
             for k in range(count):
                 j = found[_u(k)]
-                p = _u(found_at[_u(k)])
-                crowd += ring_in_crowd[p]
-                obs_flat[_u(obs_base + CHANNEL_AGENTS * plane + ring_cell[p])] = 1
+                ring = _u(found_at[_u(k)])
+                crowd += ring_in_crowd[ring]
+                obs_flat[_u(obs_base + CHANNEL_AGENTS * plane + ring_cell[ring])] = 1
                 if j == i:
                     continue
                 goal_at = 2 * (b * num_agents + j)
@@ -393,7 +393,7 @@ def _observe_kernel(
                 goal_cell = goal_wr * fov + goal_wc
                 obs_flat[_u(obs_base + CHANNEL_NEIGHBOR_GOALS * plane + goal_cell)] = 1
                 # Insertion: keys arrive by distance already, so only ties move (rarely far).
-                key = (ring_d2[p] << 32) | j
+                key = (ring_d2[ring] << 32) | j
                 slot = num_keys
                 while slot > 0 and keys[_u(slot - 1)] > key:
                     keys[_u(slot)] = keys[_u(slot - 1)]
@@ -533,7 +533,7 @@ def observe_agents(
     n = int(max_neighbors)
     ring_cell, ring_d2 = ring_order(fov)
     # Uninitialised on purpose: the kernel writes every element (saves a zero-fill pass).
-    out = {
+    out: dict[str, np.ndarray] = {
         "observation": np.empty((num_envs, num_agents, channels, fov, fov), dtype=np.uint8),
         "goal_vector": np.empty((num_envs, num_agents, 3), dtype=np.float32),
         "action_mask": np.empty((num_envs, num_agents, 5), dtype=np.bool_),

@@ -35,6 +35,9 @@ agent's own cell. A stack of stayers therefore reaches the fixed point in O(A) p
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numba
 import numpy as np
 
@@ -84,8 +87,9 @@ def collision_system_code(name: str | int) -> int:
         if int(name) in (PRIORITY, SOFT):
             return int(name)
         raise ValueError(f"collision system code must be {PRIORITY} or {SOFT}, got {name}")
+    systems: Mapping[Any, int] = COLLISION_SYSTEMS  # any key: a bool or unhashable one fails
     try:
-        return COLLISION_SYSTEMS[name]
+        return systems[name]
     except (KeyError, TypeError):
         raise ValueError(
             f"collision_system must be one of {sorted(COLLISION_SYSTEMS)}, got {name!r}"

@@ -14,6 +14,8 @@ Maps of different sizes share one padded buffer ``[B, H, W]``; env b's map is
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 
@@ -257,7 +259,7 @@ class GridWorld:
         self.truncated[b] = False
         self.instances[b] = instance
 
-    def reset(self, mask: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def reset(self, mask: np.ndarray | None = None) -> dict[str, Any]:
         """Start new episodes in the envs where ``mask`` (bool ``[B]``; all when None) is True.
 
         Returns the observation dict for the whole batch (the other envs' current state).
@@ -271,7 +273,7 @@ class GridWorld:
         for b in np.flatnonzero(mask):
             self._load(int(b))
         self._refresh_tables(mask if self.walls.shape == shape_before else None)
-        out = self._observe()
+        out: dict[str, Any] = self._observe()  # plus the nested reward_terms
         self.density = self.current_density
         on_goal = (self.positions == self.goals).all(axis=-1)
         self._add_episode_fields(out, on_goal, mask)
@@ -313,7 +315,7 @@ class GridWorld:
             wall_windows(self.walls, self.margin, config.fov, env_mask=mask, out=self.windows)
 
     # -- one joint step --------------------------------------------------------------------------
-    def step(self, actions: np.ndarray) -> dict[str, np.ndarray]:
+    def step(self, actions: np.ndarray) -> dict[str, Any]:
         """Apply ``actions`` (int ``[B, A]``, 0 stay, 1 up, 2 down, 3 left, 4 right) to every env.
 
         Returns observations, per-term and total rewards, collisions, flags and counters.
@@ -339,7 +341,7 @@ class GridWorld:
         moved = np.zeros((b, a), dtype=np.bool_)
         on_goal = np.zeros((b, a), dtype=np.bool_)
         self.step_count += 1
-        out = self._observe()
+        out: dict[str, Any] = self._observe()  # plus the nested reward_terms
         after = self.current_density
         # The post-step labels come first: the blocking penalty is paid on them.
         blocking = self._label_blocking(None, None)

@@ -289,10 +289,10 @@ def override_problems(
                 group, _, option = str(err.missing_cfg_file or "").rpartition("/")
                 index = next((i for i, o in enumerate(overrides)
                               if _key_of(parser, o) == group and option in o), None)
-                options = ", ".join(err.options or [])
+                choices = ", ".join(err.options or [])
                 where = overrides[index] if index is not None else f"{group}={option}"
                 problems.append(f"{where}: no option {option!r} in group {group!r}"
-                                + (f"; choose from {options}" if options else ""))
+                                + (f"; choose from {choices}" if choices else ""))
                 if index is None:
                     break
                 del overrides[index]

@@ -111,7 +111,7 @@ def _blend(colour: tuple[int, int, int], amount: float) -> tuple[int, int, int]:
     return tuple(int(c + (255 - c) * amount) for c in colour)  # type: ignore[return-value]
 
 
-def _font(cell: int) -> ImageFont.ImageFont:
+def _font(cell: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
     try:
         return ImageFont.load_default(size=max(6, int(cell * 0.5)))
     except TypeError:  # Pillow < 10.1 has one fixed-size bitmap font

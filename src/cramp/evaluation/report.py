@@ -397,7 +397,8 @@ def _table1_section(entries: Sequence[_Entry], names: list[str],
     section = ["## Paper Table I layout", "",
                tables.table1_markdown(measured, names, unranked=unranked, kinds=kinds)]
     if quick:
-        limits = sorted({e.run.limit for e in entries if e.name in quick})
+        limits = sorted({e.run.limit for e in entries
+                         if e.name in quick and e.run.limit is not None})
         firsts = "/".join(str(limit) for limit in limits)
         section += [f"*{QUICK_LOOK.capitalize()}* rows (`limit=`: the first {firsts} instances "
                     "of every set) are not ranked: the paper's rows are means over all 100 "
@@ -504,6 +505,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for problem in problems:
             print(f"error: {problem}", file=sys.stderr)
         return 2
+    assert text is not None  # report_markdown succeeded
     if args.out is None:
         sys.stdout.write(text)
         return 0

@@ -116,6 +116,7 @@ def evaluate(config: EvaluationConfig, *, threads: int | None = None) -> Evaluat
         problems = [*problems, str(err)]
     if problems:
         raise ValueError("invalid evaluation config:\n  - " + "\n  - ".join(problems))
+    assert threads is not None  # inference_threads() gave the count
     checkpoint = None
     if "policy" in config.planners:
         # Resolved once to a file (a run folder's newest step file), so every set runs the same
@@ -229,8 +230,8 @@ def _markdown(result: EvaluationResult, rows: list[dict[str, Any]], out: Path) -
         parts += ["## Paper Table I layout", "",
                   tables.table1_markdown(measured, planners, kinds=kinds)]
     elif config.suite == "ablation":
-        measured = {(r["planner"], r["num_agents"]): r for r in rows}
-        parts += ["## Paper Table II layout", "", tables.ablation_markdown(measured, planners)]
+        by_variant = {(r["planner"], r["num_agents"]): r for r in rows}
+        parts += ["## Paper Table II layout", "", tables.ablation_markdown(by_variant, planners)]
     elif config.suite == "pogema_random":
         goals = {(s.name, i): inst.goals for s in result.sets for i, inst in
                  enumerate(s.instances)}
@@ -269,6 +270,7 @@ def _render(result: EvaluationResult, out: Path, count: int) -> list[str]:
             for planner in result.config.planners:
                 record = by_key[(instance_set.name, index, planner)]
                 outcome = f"{record.makespan} steps" if record.success else "failed"
+                assert record.paths is not None  # a run keeps its episodes' paths
                 episodes.append((planner, Episode(record.paths, f"{planner}: {outcome}")))
             panels = [[e] for e in episodes]
             if len(episodes) >= 2:

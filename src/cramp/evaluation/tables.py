@@ -98,10 +98,10 @@ def load_paper_table1(
 
 def load_paper_table2(
     path: str | os.PathLike[str] | None = None,
-) -> dict[tuple[str, int], dict[str, float]]:
+) -> dict[tuple[str, int], dict[str, Cell]]:
     """``paper-table2-ablation.csv`` as ``{(variant, agents): {success_rate, makespan}}``."""
     path = Path(path) if path is not None else benchmark_dir() / "paper-table2-ablation.csv"
-    table: dict[tuple[str, int], dict[str, float]] = {}
+    table: dict[tuple[str, int], dict[str, Cell]] = {}
     with open(path, encoding="utf-8", newline="") as handle:
         for line, row in enumerate(csv.DictReader(handle), start=2):
             where = f"{path}:{line}"
@@ -114,13 +114,13 @@ def load_paper_table2(
 
 def load_pogema_published(
     path: str | os.PathLike[str] | None = None,
-) -> dict[tuple[str, str, int], dict[str, float]]:
+) -> dict[tuple[str, str, int], dict[str, Cell]]:
     """``pogema-random/published-results.csv`` as ``{(algorithm, map, agents): row}``."""
     path = (
         Path(path) if path is not None
         else benchmark_dir() / "pogema-random" / "published-results.csv"
     )
-    table: dict[tuple[str, str, int], dict[str, float]] = {}
+    table: dict[tuple[str, str, int], dict[str, Cell]] = {}
     with open(path, encoding="utf-8", newline="") as handle:
         for line, row in enumerate(csv.DictReader(handle), start=2):
             where = f"{path}:{line}"
@@ -313,7 +313,7 @@ POGEMA_ALGORITHMS = ("LaCAM", "SCRIMP", "DCC", "MAMBA")
 def pogema_markdown(
     measured: Mapping[tuple[str, int], Sequence[Mapping[str, Any]]],
     planners: Sequence[str],
-    published: Mapping[tuple[str, str, int], Mapping[str, float]] | None = None,
+    published: Mapping[tuple[str, str, int], Mapping[str, Cell]] | None = None,
     *,
     kinds: Mapping[str, str] | None = None,
 ) -> str:
@@ -336,9 +336,9 @@ def pogema_markdown(
         lines.append("| Method | CSR | ISR | SoC | makespan |")
         lines.append("|---|---|---|---|---|")
         for algorithm in POGEMA_ALGORITHMS:
-            rows = [published.get((algorithm, name, agents)) for name in maps]
-            rows = [r for r in rows if r is not None]
-            cells = [_format(_mean_of(rows, key), 3 if key in ("CSR", "ISR") else 1)
+            found = [published.get((algorithm, name, agents)) for name in maps]
+            known = [r for r in found if r is not None]
+            cells = [_format(_mean_of(known, key), 3 if key in ("CSR", "ISR") else 1)
                      for key in ("CSR", "ISR", "SoC", "makespan")]
             lines.append(f"| {algorithm} (published) | " + " | ".join(cells) + " |")
         for planner in planners:

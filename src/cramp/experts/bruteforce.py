@@ -36,8 +36,8 @@ def plan_optimal(
     is too big for brute force).
     """
     grid = np.asarray(instance.grid, dtype=bool)
-    starts: Cells = tuple(tuple(int(v) for v in s) for s in np.asarray(instance.starts))
-    goals: Cells = tuple(tuple(int(v) for v in g) for g in np.asarray(instance.goals))
+    starts: Cells = tuple((int(s[0]), int(s[1])) for s in np.asarray(instance.starts))
+    goals: Cells = tuple((int(g[0]), int(g[1])) for g in np.asarray(instance.goals))
     height, width = grid.shape
     num_agents = len(starts)
     dist = [bfs_distance_map(grid, goal) for goal in goals]

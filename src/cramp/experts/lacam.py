@@ -170,7 +170,7 @@ def _check_arguments(time_limit: Any, restart_iterations: Any, refine_patience: 
     if (
         isinstance(time_limit, bool)
         or not isinstance(time_limit, numbers.Real)
-        or not time_limit > 0
+        or not time_limit > 0  # type: ignore[operator]  # typeshed's Real has no __gt__
     ):
         raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit!r}")
     for name, value in (

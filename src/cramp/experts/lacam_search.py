@@ -85,7 +85,7 @@ def _same(a: np.ndarray, b: np.ndarray) -> bool:
 @numba.njit(cache=True)
 def _find(
     table: np.ndarray, node_hash: np.ndarray, configs: np.ndarray, config: np.ndarray, h: np.uint64
-) -> tuple[int, int]:
+) -> tuple[int, np.int64]:
     """Open-addressing lookup: (node id or EMPTY, slot where it is or would go)."""
     mask = table.shape[0] - 1
     slot = np.int64(h & np.uint64(mask))

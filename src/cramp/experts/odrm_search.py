@@ -271,9 +271,9 @@ class Subplanner:
         start_of = {cell: i for i, cell in enumerate(pos)}
         for i, (cur, nxt) in enumerate(zip(pos, new, strict=True)):
             if cur != nxt:
-                j = start_of.get(nxt)
-                if j is not None and j > i and new[j] == cur:
-                    pairs.append(frozenset((self.agents[i], self.agents[j])))
+                partner = start_of.get(nxt)
+                if partner is not None and partner > i and new[partner] == cur:
+                    pairs.append(frozenset((self.agents[i], self.agents[partner])))
         return merge_collisions(_EMPTY, tuple(pairs)) if pairs else _EMPTY
 
     # ----------------------------------------------------------------------------- expansion
@@ -357,7 +357,7 @@ class Subplanner:
                 state = node.state
                 if (
                     state.epoch == self.epoch
-                    and state.g + self.cached_policy[state.key][1] == node.total
+                    and state.g + self._reaching(state.key)[1] == node.total
                 ):
                     return self._path_to(state) + self._cached_continuation(state)
                 continue
@@ -378,11 +378,17 @@ class Subplanner:
         path.reverse()
         return path
 
+    def _reaching(self, key: StateKey) -> tuple[Cells, int]:
+        """The cached (next cells, cost to go) of a state known to reach the goals."""
+        cached = self.cached_policy[key]
+        assert cached is not None, key
+        return cached
+
     def _cached_continuation(self, state: _State) -> list[_State]:
         """The states after ``state`` on its cached path to the goals."""
         out = []
         while state.pos != self.goals:
-            next_cells = self.cached_policy[state.key][0]
+            next_cells = self._reaching(state.key)[0]
             _, debts = self._step(state.pos, state.debts, next_cells)
             state = self._state(next_cells, debts)
             out.append(state)
@@ -429,7 +435,7 @@ class Subplanner:
         """
         for cached_debts in self.debt_free.get(pos, ()):
             if all(a <= b for a, b in zip(cached_debts, debts, strict=True)):
-                return self.cached_policy[(pos, cached_debts)][0]
+                return self._reaching((pos, cached_debts))[0]
         return None
 
 

@@ -29,7 +29,7 @@ def check_options(options: dict[str, Any]) -> None:
     if (
         isinstance(inflation, bool)
         or not isinstance(inflation, numbers.Real)
-        or not np.isfinite(inflation)
+        or not np.isfinite(inflation)  # type: ignore[call-overload]  # any Real, as before
         or inflation < 1
     ):
         raise ValueError(f"argument 'inflation' must be a number >= 1, got {inflation!r}")

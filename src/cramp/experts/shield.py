@@ -346,28 +346,29 @@ class PIBTShield:
             sizes.append(np.ascontiguousarray(array, dtype=np.int64))
         if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
             raise ValueError(f"seed must be an integer, got {seed!r}")
-        self._system = collision_system_code(collision_system)
+        self._system: int = collision_system_code(collision_system)
         self.collision_system = "priority" if self._system == PRIORITY else "soft"
-        self._obstacles = np.ascontiguousarray(grid)
-        self._heights, self._widths = sizes
-        self._check = bool(check)
-        self.repairs = 0
+        self._obstacles: np.ndarray = np.ascontiguousarray(grid)
+        self._heights: np.ndarray = sizes[0]
+        self._widths: np.ndarray = sizes[1]
+        self._check: bool = bool(check)
+        self.repairs: int = 0
         """Moves the ``check`` pass had to turn into stays since construction (0 unless bug)."""
         rows = np.arange(height)[None, :, None] < self._heights[:, None, None]
         cols = np.arange(width)[None, None, :] < self._widths[:, None, None]
-        self._free_cells = np.count_nonzero(rows & cols & ~grid, axis=(1, 2))
-        self._rng = seed_rng(int(seed))
+        self._free_cells: np.ndarray = np.count_nonzero(rows & cols & ~grid, axis=(1, 2))
+        self._rng: np.ndarray = seed_rng(int(seed))
         num_cells = height * width
-        self._occupied_now = np.full(num_cells, EMPTY, dtype=np.int32)
-        self._occupied_next = np.full(num_cells, EMPTY, dtype=np.int32)
-        self._keys = np.empty(5, dtype=np.float64)
-        self._error = np.zeros(4, dtype=np.int64)
+        self._occupied_now: np.ndarray = np.full(num_cells, EMPTY, dtype=np.int32)
+        self._occupied_next: np.ndarray = np.full(num_cells, EMPTY, dtype=np.int32)
+        self._keys: np.ndarray = np.empty(5, dtype=np.float64)
+        self._error: np.ndarray = np.zeros(4, dtype=np.int64)
         # Placeholders for the kernel's arguments that only PIBT's own ordering and the swap
         # technique read (both off here).
-        self._neighbors = np.full((1, 4), EMPTY, dtype=np.int32)
-        self._degree = np.zeros(1, dtype=np.int32)
-        self._distance = np.zeros((1, 1), dtype=np.int32)
-        self._ready = np.zeros(num_envs, dtype=np.bool_)
+        self._neighbors: np.ndarray = np.full((1, 4), EMPTY, dtype=np.int32)
+        self._degree: np.ndarray = np.zeros(1, dtype=np.int32)
+        self._distance: np.ndarray = np.zeros((1, 1), dtype=np.int32)
+        self._ready: np.ndarray = np.zeros(num_envs, dtype=np.bool_)
         self._num_agents: int | None = None
         self._allocate(0)
 
@@ -404,21 +405,23 @@ class PIBTShield:
     def _allocate(self, num_agents: int) -> None:
         num_envs, height, width = self._obstacles.shape
         self._num_agents = num_agents if num_agents else None
-        self._distance_maps = np.full((num_envs, num_agents, height, width), UNREACHABLE, np.int32)
-        self._goals = np.full((num_envs, num_agents, 2), -1, dtype=np.int64)
-        self._maps_ready = np.zeros(num_envs, dtype=np.bool_)
-        self._priorities = np.zeros((num_envs, num_agents), dtype=np.float64)
-        self._initial = np.zeros((num_envs, num_agents), dtype=np.float64)
-        self._orders = np.tile(np.arange(num_agents, dtype=np.int32), (num_envs, 1))
-        self._actions = np.zeros((num_envs, num_agents), dtype=np.int64)
-        self._current = np.empty(num_agents, dtype=np.int32)
-        self._next_cells = np.empty(num_agents, dtype=np.int32)
-        self._goal_cells = np.empty(num_agents, dtype=np.int32)
-        self._candidates = np.empty((num_agents, 5), dtype=np.int32)
-        self._candidate_count = np.empty(num_agents, dtype=np.int32)
-        self._candidate_next = np.empty(num_agents, dtype=np.int32)
-        self._swap_partner = np.empty(num_agents, dtype=np.int32)
-        self._stack = np.empty(max(1, num_agents), dtype=np.int32)
+        self._distance_maps: np.ndarray = np.full(
+            (num_envs, num_agents, height, width), UNREACHABLE, np.int32
+        )
+        self._goals: np.ndarray = np.full((num_envs, num_agents, 2), -1, dtype=np.int64)
+        self._maps_ready: np.ndarray = np.zeros(num_envs, dtype=np.bool_)
+        self._priorities: np.ndarray = np.zeros((num_envs, num_agents), dtype=np.float64)
+        self._initial: np.ndarray = np.zeros((num_envs, num_agents), dtype=np.float64)
+        self._orders: np.ndarray = np.tile(np.arange(num_agents, dtype=np.int32), (num_envs, 1))
+        self._actions: np.ndarray = np.zeros((num_envs, num_agents), dtype=np.int64)
+        self._current: np.ndarray = np.empty(num_agents, dtype=np.int32)
+        self._next_cells: np.ndarray = np.empty(num_agents, dtype=np.int32)
+        self._goal_cells: np.ndarray = np.empty(num_agents, dtype=np.int32)
+        self._candidates: np.ndarray = np.empty((num_agents, 5), dtype=np.int32)
+        self._candidate_count: np.ndarray = np.empty(num_agents, dtype=np.int32)
+        self._candidate_next: np.ndarray = np.empty(num_agents, dtype=np.int32)
+        self._swap_partner: np.ndarray = np.empty(num_agents, dtype=np.int32)
+        self._stack: np.ndarray = np.empty(max(1, num_agents), dtype=np.int32)
         self._ready[:] = False
 
     def reset(
@@ -601,8 +604,10 @@ class PIBTShield:
 def _generator(rng: Any) -> np.random.Generator:
     if isinstance(rng, np.random.Generator):
         return rng
-    if rng is None or (isinstance(rng, numbers.Integral) and not isinstance(rng, bool)):
-        return np.random.default_rng(rng)
+    if rng is None:
+        return np.random.default_rng()
+    if isinstance(rng, numbers.Integral) and not isinstance(rng, bool):
+        return np.random.default_rng(int(rng))
     raise ValueError(f"rng must be a numpy Generator, an integer seed or None, got {rng!r}")
 
 

@@ -159,7 +159,7 @@ def validate(
             break
         nxt = arr[t + 1]
         step = np.abs(nxt - cells).sum(axis=1)
-        for agent in np.flatnonzero(step > 1):
+        for agent in np.flatnonzero(step > 1).tolist():
             if add(
                 "move",
                 f"t={t}->{t + 1}: agent {agent} jumps from {tuple(cells[agent])} "
@@ -172,14 +172,18 @@ def validate(
         for agent in range(num_agents):
             if step[agent] == 0:
                 continue
-            other = start_of.get((int(nxt[agent, 0]), int(nxt[agent, 1])))
-            if other is not None and other > agent and np.array_equal(nxt[other], cells[agent]):
+            partner = start_of.get((int(nxt[agent, 0]), int(nxt[agent, 1])))
+            if (
+                partner is not None
+                and partner > agent
+                and np.array_equal(nxt[partner], cells[agent])
+            ):
                 if add(
                     "swap",
-                    f"t={t}->{t + 1}: agents {agent} and {other} swap "
-                    f"{tuple(cells[agent])} <-> {tuple(cells[other])}",
+                    f"t={t}->{t + 1}: agents {agent} and {partner} swap "
+                    f"{tuple(cells[agent])} <-> {tuple(cells[partner])}",
                     t,
-                    (agent, other),
+                    (agent, partner),
                 ):
                     return _finish(report, raise_on_error)
 

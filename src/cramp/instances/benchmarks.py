@@ -12,7 +12,7 @@ import json
 import os
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from cramp.instances import movingai, primal
 from cramp.instances.errors import InstanceError
@@ -32,7 +32,9 @@ POGEMA_AGENT_COUNTS = (8, 16, 24, 32, 48, 64)
 
 def benchmark_dir() -> Path:
     """The directory of the shipped benchmark data (``cramp/data/benchmarks``)."""
-    return Path(os.fspath(resources.files("cramp").joinpath("data", "benchmarks")))
+    # cramp is installed as files on disk, so the Traversable is a filesystem path.
+    data = cast("os.PathLike[str]", resources.files("cramp").joinpath("data", "benchmarks"))
+    return Path(os.fspath(data))
 
 
 def load_pico_index() -> list[dict[str, Any]]:
@@ -79,6 +81,7 @@ def load_pico_set(name_or_path: str | os.PathLike[str]) -> list[Instance]:
 def load_pogema_random(num_agents: int | None = None) -> list[tuple[str, int, Instance]]:
     """Load the POGEMA random-map set as ``(map name, agents, instance)``, sorted by agent count
     then map name; ``num_agents`` (one of 8, 16, 24, 32, 48, 64) keeps one agent count."""
+    counts: tuple[int, ...]
     if num_agents is None:
         counts = POGEMA_AGENT_COUNTS
     elif num_agents in POGEMA_AGENT_COUNTS:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import cast
 
 from cramp.config_tree import OptionPresets
 
@@ -59,7 +60,8 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         # Hydra/OmegaConf hand lists over; keep tuples so configs compare and hash alike.
-        self.conv_channels = tuple(self.conv_channels)
+        # Two widths; the length is checked in validation below.
+        self.conv_channels = cast("tuple[int, int]", tuple(self.conv_channels))
         self.gnn_dims = tuple(self.gnn_dims)
         self.head_hidden = tuple(self.head_hidden)
 

@@ -30,6 +30,7 @@ whether a set of modules qualifies.
 from __future__ import annotations
 
 import warnings
+from typing import Any, TypeVar, cast
 
 import numba
 import numpy as np
@@ -52,7 +53,7 @@ _ONE = [1, 1]
 @numba.njit(cache=True)
 def _graph_inputs(
     index: np.ndarray, offset: np.ndarray, mask: np.ndarray, features: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every agent's local graph as `NeighbourGraphConv` builds it, in dense form.
 
     ``index``/``mask`` ``[E, A, N]``, ``offset`` ``[E, A, N, 2]``, ``features`` float32
@@ -139,12 +140,20 @@ def _graph_inputs(
     return row_ptr, source_ids[:nnz], values[:nnz], nodes, weight, count
 
 
-def _one(parts: list[nn.Module], kind: type) -> nn.Module:
+_ModuleT = TypeVar("_ModuleT", bound=nn.Module)
+
+
+def _one(parts: list[nn.Module], kind: type[_ModuleT]) -> _ModuleT:
     found = [m for m in parts if isinstance(m, kind)]
     if len(found) != 1:
         raise TypeError(f"InferenceNetwork: the trunk must hold one {kind.__name__}, "
                         f"found {len(found)}")
     return found[0]
+
+
+def _linear_parameters(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor | None]:
+    linear = cast(nn.Linear, module)
+    return linear.weight, cast("torch.Tensor | None", linear.bias)
 
 
 class InferenceNetwork:
@@ -166,10 +175,11 @@ class InferenceNetwork:
         parts = [getattr(m, "module", m) for m in modules.trunk]
         encoder = _one(parts, ObservationEncoder)
         self.observation_shape = encoder.observation_shape
-        self.convs = [(m.weight, m.bias) for m in encoder.cnn.modules()
+        # The encoder's convs all have a bias (`cramp.models.encoder._conv_block`).
+        self.convs = [(m.weight, cast(torch.Tensor, m.bias)) for m in encoder.cnn.modules()
                       if isinstance(m, nn.Conv2d)]
-        self.goal = (encoder.goal[0].weight, encoder.goal[0].bias)
-        self.merge = (encoder.merge[0].weight, encoder.merge[0].bias)
+        self.goal = _linear_parameters(encoder.goal[0])
+        self.merge = _linear_parameters(encoder.merge[0])
         lstm = _one(parts, GroupLSTM).lstm.lstm
         self.lstm_weights = list(lstm._flat_weights)
         self.lstm_bias = bool(lstm.bias)
@@ -177,8 +187,10 @@ class InferenceNetwork:
         self.state_shape = (int(lstm.num_layers), int(lstm.hidden_size))
         graphs = [m for m in parts if isinstance(m, NeighbourGraphConv)]
         # Per graph layer: the K+1 hop weights of TAGConv (no bias each) and its bias.
-        self.gnn = [([lin.weight for lin in conv.lins], conv.bias)
-                    for conv in (graphs[0].convs if graphs else [])]
+        self.gnn: list[tuple[list[torch.Tensor], torch.Tensor | None]] = []
+        for module in graphs[0].convs if graphs else []:
+            conv: Any = module  # a torch_geometric TAGConv (untyped)
+            self.gnn.append(([lin.weight for lin in conv.lins], conv.bias))
         self.body = [(m.weight, m.bias) for m in _one(parts, ConcatMLP).layers
                      if isinstance(m, nn.Linear)]
         head = modules.logits_head.module

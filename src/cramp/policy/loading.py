@@ -9,6 +9,7 @@ training checkpoint and an exported half-precision file load the same way:
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 
 from cramp.models import CrampModules, build_policy
@@ -26,7 +27,7 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def resolve_checkpoint(checkpoint: str | Path | None) -> Path:
+def resolve_checkpoint(checkpoint: str | os.PathLike[str] | None) -> Path:
     """The checkpoint file that ``checkpoint`` names, as an absolute path.
 
     ``None`` is the shipped policy (:func:`cramp.policy.pretrained.default_policy_path`, which
@@ -76,7 +77,7 @@ def _load(path: str, mtime_ns: int, num_agents: int) -> tuple[StoredPolicyConfig
 
 
 def load_policy(
-    checkpoint: str | Path | None, num_agents: int
+    checkpoint: str | os.PathLike[str] | None, num_agents: int
 ) -> tuple[StoredPolicyConfig, CrampModules]:
     """The stored env rules and model sizes of ``checkpoint`` and its network for
     ``num_agents`` agents (cached per file version; the same objects for repeated calls).

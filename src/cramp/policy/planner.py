@@ -148,7 +148,7 @@ def plan(
     collision_system: str = "priority",
     max_steps: int = 256,
     **execution: Any,
-) -> tuple[np.ndarray, dict[str, Any]]:
+) -> tuple[np.ndarray | None, dict[str, Any]]:
     """The registry form (:mod:`cramp.experts.registry`): ``(paths, info)`` for
     ``solve(planner="policy")``.
 

@@ -166,7 +166,7 @@ class _BoundedShutdown:
     def shutdown(self, timeout: float | None = None, *args, **kwargs) -> None:
         budget = self.SHUTDOWN_S if timeout is None else float(timeout)
         try:
-            super().shutdown(budget, *args, **kwargs)
+            super().shutdown(budget, *args, **kwargs)  # type: ignore[misc]  # a mixin
         finally:
             stop_processes(list(getattr(self, "procs", ()) or ()), join_s=2.0, kill_s=2.0)
 

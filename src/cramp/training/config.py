@@ -638,7 +638,7 @@ def _convert(value: Any, hint: Any, path: str, errors: list[str]) -> Any:
         if len(inner) == 1:
             return _convert(value, inner[0], path, errors)
         return value
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return _to_dataclass(value, hint, path, errors)
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):

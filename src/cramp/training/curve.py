@@ -24,7 +24,7 @@ __all__ = ["held_out_curve", "main"]
 
 def _number(text: str | None) -> float:
     try:
-        return float(text) if text not in (None, "") else math.nan
+        return float(text) if text is not None and text != "" else math.nan
     except ValueError:
         return math.nan
 

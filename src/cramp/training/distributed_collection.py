@@ -26,6 +26,7 @@ import functools
 import signal
 import socket
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -136,7 +137,7 @@ def build_distributed_collector(
     port = col.dist_port or free_port_pair("127.0.0.1" if local else "")
     per_worker = col.envs_per_worker * col.steps_per_batch
     sync = col.mode == "sync"
-    slurm = {
+    slurm: dict[str, Any] = {
         "timeout_min": col.slurm_timeout_min,
         "slurm_cpus_per_task": col.slurm_cpus_per_task,
         "slurm_gpus_per_node": col.slurm_gpus_per_node,

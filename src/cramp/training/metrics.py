@@ -73,7 +73,7 @@ class MetricsWriter:
             self.tb.log_hparams(dict(hparams))
         self.columns = ["iteration", "frames", "agent_steps", "wall_s", *csv_columns]
         self._csv_file: TextIO | None = None
-        self._csv = None
+        self._csv: csv.DictWriter[str] | None = None
         self._csv_path = run_dir / "metrics.csv"
         # A resumed run: rows the previous run wrote past the resumed checkpoint are dropped
         # when the first new row arrives (see `drop_rows_from`).
@@ -95,6 +95,7 @@ class MetricsWriter:
     def write(self, row: Mapping[str, float], frames: int) -> None:
         if self._trim_pending and self._csv is not None:
             self._trim_pending = False
+            assert self._csv_file is not None  # opened with self._csv
             self._csv_file.close()
             dropped = drop_rows_from(self._csv_path, row)
             self._open(append=True)
@@ -111,6 +112,7 @@ class MetricsWriter:
             self.tb.log_metrics(scalars, step=frames)
         if self._csv is not None:
             self._csv.writerow({k: row.get(k, "") for k in self.columns})
+            assert self._csv_file is not None  # opened with self._csv
             self._csv_file.flush()
 
     def close(self) -> None:

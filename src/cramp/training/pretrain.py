@@ -291,7 +291,7 @@ def obtain_demonstrations(
     return data, "generated"
 
 
-def _instances(data: DemonstrationSet, index: Sequence[int]) -> list[Any]:
+def _instances(data: DemonstrationSet, index: Sequence[int] | np.ndarray) -> list[Any]:
     return [Instance(data.grids[e], data.starts[e], data.goals[e]) for e in index]
 
 
@@ -340,13 +340,13 @@ def replay_demonstrations(
             rewards.append(stepped.get(("next", *keys.agent_key("reward"))))
             ended.append(stepped.get(("next", "terminated")).reshape(-1))
         env.close()
-        batch = torch.stack(steps, dim=1)  # [E, T]
+        batch: TensorDictBase = torch.stack(steps, dim=1)  # [E, T]
         valid = torch.arange(horizon)[None, :] < torch.as_tensor(lengths)[:, None]  # [E, T]
         terminated = torch.stack(ended, dim=1)
         last = torch.as_tensor(lengths - 1)
         reached = terminated[torch.arange(len(index)), last]
         if not bool(reached.all()):
-            bad = [int(index[i]) for i in torch.flatnonzero(~reached).tolist()]
+            bad = [int(index[i]) for i in torch.nonzero(~reached).flatten().tolist()]
             raise RuntimeError(f"replay_demonstrations: episodes {bad[:5]} do not end on goal")
         batch.rename_key_(keys.ACTION, EXPERT_ACTION)
         batch.set(STEP_VALID, valid.unsqueeze(-1))
@@ -630,7 +630,7 @@ def collect_corrections(
         trace.update(instances=instances, positions=np.stack(visited, axis=1),
                      live=np.stack(alive, axis=1),
                      actions=torch.stack(executed, dim=1).cpu().numpy())
-    batch = torch.stack(steps, dim=1)
+    batch: TensorDictBase = torch.stack(steps, dim=1)
     batch.set(EXPERT_ACTION, torch.stack(labels, dim=1))
     batch.set(STEP_VALID, torch.stack(valid, dim=1).unsqueeze(-1))
     return batch
@@ -759,7 +759,9 @@ def _round_batches(
         return batches
     older = len(batches) - new
     take = min(older, max(0, cap - new))
-    picked = np.sort(rng.choice(older, size=take, replace=False)) if take else []
+    picked: np.ndarray | list[int] = (
+        np.sort(rng.choice(older, size=take, replace=False)) if take else []
+    )
     return [batches[i] for i in picked] + list(batches[older:])
 
 
@@ -1075,7 +1077,8 @@ def _advance_rounds(bar: PhaseBar, pre: Any, rounds: int, elapsed: float,
 
 def _plain(pre: Any) -> dict[str, Any]:
     """The ``pretrain`` config as plain data (a checkpoint stores which settings made it)."""
-    out = dataclasses.asdict(pre) if dataclasses.is_dataclass(pre) else dict(pre)
+    is_instance = dataclasses.is_dataclass(pre) and not isinstance(pre, type)
+    out = dataclasses.asdict(pre) if is_instance else dict(pre)
     return json.loads(json.dumps(out, default=str))
 
 

@@ -111,7 +111,7 @@ def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with open(tmp, "wb") as handle:
-        np.savez_compressed(handle, **arrays)
+        np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]  # no allow_pickle key
         handle.flush()
         os.fsync(handle.fileno())
     os.replace(tmp, path)
@@ -172,7 +172,7 @@ def replay_round(record: dict[str, Any], env_cfg: TrainEnvConfig, model_cfg: Mod
         stepped, td = env.step_and_maybe_reset(td)
         steps.append(stepped.select(*step_keys))
     env.close()
-    batch = torch.stack(steps, dim=1)
+    batch: TensorDictBase = torch.stack(steps, dim=1)
     batch.set(EXPERT_ACTION, torch.as_tensor(record["labels"].astype(np.int64)))
     batch.set(STEP_VALID, torch.as_tensor(record["valid"]).unsqueeze(-1))
     return batch

@@ -142,13 +142,13 @@ def _loopback_rendezvous() -> Iterator[None]:
         def gethostbyname(name: str) -> str:
             return LOOPBACK
 
-    dist.TCPStore = loopback_store
+    dist.TCPStore = loopback_store  # type: ignore[misc, assignment]  # patched for the block
     if real_socket is not None:
         scheme_module.socket = _LoopbackNames
     try:
         yield
     finally:
-        dist.TCPStore = real_store
+        dist.TCPStore = real_store  # type: ignore[misc]
         if real_socket is not None:
             scheme_module.socket = real_socket
 
