@@ -18,6 +18,7 @@ preferences, no learning) and ``"policy"`` (a trained CRAMP policy, :mod:`cramp.
 
 from __future__ import annotations
 
+from cramp.experts import registry as _registry
 from cramp.experts.registry import (  # noqa: F401 (_REGISTRY, _jsonable, _resolve: old names)
     _REGISTRY,
     KINDS,
@@ -34,18 +35,8 @@ from cramp.experts.registry import (  # noqa: F401 (_REGISTRY, _jsonable, _resol
     solve,
 )
 
-__all__ = [
-    "KINDS",
-    "OptionCheck",
-    "PlannerFn",
-    "PlannerSpec",
-    "available_planners",
-    "declare_planner",
-    "planner_spec",
-    "planners",
-    "register_planner",
-    "solve",
-]
+# The public face re-exports exactly the registry's public names.
+__all__ = list(_registry.__all__)
 
 # The learned policy runs in the env; its module imports torch, so it is only declared here and
 # registers itself on first use (its executed paths may fail to reach the goals but never
