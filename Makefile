@@ -6,7 +6,8 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 # The CPU build of torch 2.13 is what the project is developed and tested with.
 TORCH_SPEC ?= torch==2.13.0
-# Slow tests stay out: on a 2-core machine they alone take over half an hour (README, Development).
+# Slow tests stay out: 14 CPU-minutes with wall-clock deadlines that fail under load
+# (README, Development).
 PYTEST_ARGS ?= -m "not slow" -n 2
 
 .PHONY: run test lint bench clean-venv
