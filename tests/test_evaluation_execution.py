@@ -78,3 +78,12 @@ def test_render_with_shield_and_pibt(tmp_path) -> None:
         parse_overrides(["planner=lacam", "shield=pibt"])
     with pytest.raises(ValueError, match="decode"):
         parse_overrides(["decode=argmax"])
+
+
+def test_render_reports_every_bad_argument_at_once() -> None:
+    with pytest.raises(ValueError) as caught:
+        parse_overrides(["bogus=1", "planner=nope", "format=png", "decode=argmax", "novalue"])
+    message = str(caught.value)
+    for part in ("unknown key 'bogus'", "format must be", "planner: unknown ['nope']",
+                 "decode: unknown value 'argmax'", "'novalue': expected key=value"):
+        assert part in message, (part, message)

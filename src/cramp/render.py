@@ -23,6 +23,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from cramp.evaluation.config import EvaluationConfig
+
 EXIT_USAGE = 2
 
 _DEFAULTS: dict[str, Any] = {
@@ -63,27 +65,30 @@ def _value(text: str) -> Any:
 
 
 def parse_overrides(argv: Sequence[str]) -> dict[str, Any]:
-    """``key=value`` arguments on top of the defaults; raises ``ValueError`` naming a bad one."""
+    """``key=value`` arguments on top of the defaults; raises ``ValueError`` naming every bad
+    one at once (one problem per line), as the training and evaluation apps do."""
     options = dict(_DEFAULTS)
+    problems = []
     for arg in argv:
         key, sep, text = arg.partition("=")
         if not sep or not key:
-            raise ValueError(f"argument {arg!r}: expected key=value")
-        if key not in _DEFAULTS:
-            raise ValueError(f"argument {arg!r}: unknown key {key!r}; known: {sorted(_DEFAULTS)}")
-        options[key] = _value(text)
+            problems.append(f"argument {arg!r}: expected key=value")
+        elif key not in _DEFAULTS:
+            problems.append(f"argument {arg!r}: unknown key {key!r}; known: {sorted(_DEFAULTS)}")
+        else:
+            options[key] = _value(text)
     if isinstance(options["planner"], str):
         options["planner"] = [options["planner"]]
     if options["format"] not in ("both", "gif", "svg"):
-        raise ValueError(f"format must be both, gif or svg, got {options['format']!r}")
-    from cramp.evaluation.config import EvaluationConfig
-
-    # The execution keys are checked as the evaluation app checks them (before torch loads).
+        problems.append(f"format must be both, gif or svg, got {options['format']!r}")
+    # The planner names and execution keys are checked as the evaluation app checks them
+    # (before torch loads).
     check = EvaluationConfig(planners=list(options["planner"]),
                              **{key: options[key] for key in _EXECUTION_KEYS})
-    problems = check.execution_problems()
+    problems.extend(p for p in check.problems() if p.startswith("planner"))
+    problems.extend(check.execution_problems())
     if problems:
-        raise ValueError("; ".join(problems))
+        raise ValueError("\n  - ".join(["invalid render arguments:", *problems]))
     return options
 
 
