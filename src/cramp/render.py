@@ -85,7 +85,7 @@ def parse_overrides(argv: Sequence[str]) -> dict[str, Any]:
     # (before torch loads).
     check = EvaluationConfig(planners=list(options["planner"]),
                              **{key: options[key] for key in _EXECUTION_KEYS})
-    problems.extend(p for p in check.problems() if p.startswith("planner"))
+    problems.extend(check.planner_problems())
     problems.extend(check.execution_problems())
     if problems:
         raise ValueError("\n  - ".join(["invalid render arguments:", *problems]))

@@ -73,8 +73,8 @@ class EvaluationConfig:
     shield: str = "none"
     suite_options: dict[str, Any] = field(default_factory=dict)
 
-    def problems(self) -> list[str]:
-        """Every invalid field, one message each."""
+    def planner_problems(self) -> list[str]:
+        """The problems of ``planners``: unknown names, none, or one named twice."""
         out = []
         unknown = [p for p in self.planners if p not in PLANNERS]
         if unknown:
@@ -83,6 +83,11 @@ class EvaluationConfig:
             out.append("planner: give at least one planner")
         if len(set(self.planners)) != len(self.planners):
             out.append(f"planner: {list(self.planners)} names a planner twice")
+        return out
+
+    def problems(self) -> list[str]:
+        """Every invalid field, one message each."""
+        out = self.planner_problems()
         if isinstance(self.checkpoint, str) and not self.checkpoint.strip():
             out.append("checkpoint is empty; give a file or run folder, or null for the "
                        "shipped policy")

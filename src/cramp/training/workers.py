@@ -31,20 +31,13 @@ def stop_processes(procs: Sequence, join_s: float = 5.0, kill_s: float = 2.0) ->
     terminate the live ones, join each until the first deadline, kill what is left and join
     until the second. Never ``close()`` a live process (that raises) nor join without a bound."""
     alive = [p for p in procs if not getattr(p, "_closed", False) and p.is_alive()]
-    for proc in alive:
-        try:
-            proc.terminate()
-        except (OSError, ValueError):
-            pass
-    deadline = time.monotonic() + join_s
-    for proc in alive:
-        proc.join(timeout=max(0.0, deadline - time.monotonic()))
-    left = [p for p in alive if p.is_alive()]
-    for proc in left:
-        try:
-            proc.kill()
-        except (OSError, ValueError):
-            pass
-    deadline = time.monotonic() + kill_s
-    for proc in left:
-        proc.join(timeout=max(0.0, deadline - time.monotonic()))
+    for stop, wait_s in (("terminate", join_s), ("kill", kill_s)):
+        for proc in alive:
+            try:
+                getattr(proc, stop)()
+            except (OSError, ValueError):
+                pass
+        deadline = time.monotonic() + wait_s
+        for proc in alive:
+            proc.join(timeout=max(0.0, deadline - time.monotonic()))
+        alive = [p for p in alive if p.is_alive()]
