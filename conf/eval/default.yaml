@@ -7,3 +7,4 @@ seed: 1000003                 # seed (int) of the held-out instances; must diffe
 size: null                    # cells: map side of the held-out instances (null: env.size)
 density: null                 # fraction in [0, 1): obstacle density (null: env.density)
 num_agents: null              # agents per instance (null: env.num_agents)
+patience: 0                   # RL evaluations (int) in a row without a new best before RL stops (0: never)

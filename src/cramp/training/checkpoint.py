@@ -142,15 +142,16 @@ def save(directory: Path, payload: Mapping[str, Any], frames: int, keep_last: in
     return target
 
 
-def set_aside(path: Path) -> Path:
+def set_aside(path: Path, suffix: str = UNREADABLE_SUFFIX) -> Path:
     """Rename the unreadable checkpoint ``path`` to ``<name>.unreadable`` (``.unreadable.<n>``
-    when that exists) in the same folder; returns the new path. Raises
-    :class:`CheckpointError` when it cannot be moved (the caller must not write over it)."""
+    when that exists; another ``suffix`` for files set aside for another reason) in the same
+    folder; returns the new path. Raises :class:`CheckpointError` when it cannot be moved (the
+    caller must not write over it)."""
     path = Path(path)
-    target = path.with_name(path.name + UNREADABLE_SUFFIX)
+    target = path.with_name(path.name + suffix)
     n = 1
     while target.exists() or target.is_symlink():
-        target = path.with_name(f"{path.name}{UNREADABLE_SUFFIX}.{n}")
+        target = path.with_name(f"{path.name}{suffix}.{n}")
         n += 1
     try:
         try:
@@ -169,7 +170,7 @@ def set_aside(path: Path) -> Path:
         except OSError:
             pass
         raise CheckpointError(
-            f"{path} is unreadable and could not be moved aside to {target} "
+            f"{path} could not be moved aside to {target} "
             f"({err.strerror or err}); move or delete it yourself, or start with resume=false"
         ) from err
     _fsync_dir(path.parent)

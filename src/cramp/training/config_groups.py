@@ -277,12 +277,16 @@ class LoggerConfig:
 @dataclass
 class CheckpointConfig:
     """Checkpoints under ``<run dir>/<dir>/`` every ``every_iterations`` iterations or
-    ``every_seconds`` of wall time, whichever comes first, keeping the last ``keep_last``."""
+    ``every_seconds`` of wall time, whichever comes first, keeping the last ``keep_last``.
+    ``keep_best`` also keeps ``<dir>/best.pt``: the acting weights of the best held-out
+    evaluation so far (higher ``eval/success_rate``, then lower ``eval/makespan_all``), so a
+    later phase that lowers held-out success (A2C after imitation can) loses nothing."""
 
     dir: str = "checkpoints"
     every_iterations: int = 50
     every_seconds: float = 120.0
     keep_last: int = 3
+    keep_best: bool = True
 
     def problems(self) -> list[str]:
         out = []
@@ -294,6 +298,8 @@ class CheckpointConfig:
             out.append(f"every_seconds must be > 0, got {self.every_seconds!r}")
         if not is_int(self.keep_last) or self.keep_last < 1:
             out.append(f"keep_last must be an integer >= 1, got {self.keep_last!r}")
+        if not isinstance(self.keep_best, bool):
+            out.append(f"keep_best must be true or false, got {self.keep_best!r}")
         return out
 
 
@@ -302,7 +308,9 @@ class EvalConfig:
     """Periodic greedy evaluation on ``num_instances`` fixed held-out random instances drawn
     from ``seed`` (kept distinct from every training seed), each played once for at most
     ``max_steps`` steps (256: the paper's cap on 20x20). ``size``/``density``/``num_agents``
-    null mean "as in ``env``". ``every_iterations`` 0 disables it."""
+    null mean "as in ``env``". ``every_iterations`` 0 disables it. ``patience`` > 0 ends the RL
+    phase (stop reason ``eval_patience``) after that many RL evaluations in a row without a new
+    best (the best of every evaluation so far, imitation's included); 0 never stops early."""
 
     every_iterations: int = 25
     num_instances: int = 32
@@ -311,9 +319,14 @@ class EvalConfig:
     size: int | None = None
     density: float | None = None
     num_agents: int | None = None
+    patience: int = 0
 
     def problems(self) -> list[str]:
         out = []
+        if not is_int(self.patience) or self.patience < 0:
+            out.append(f"patience must be an integer >= 0, got {self.patience!r}")
+        elif self.patience and self.every_iterations == 0:
+            out.append("patience needs evaluations: every_iterations is 0")
         if not is_int(self.every_iterations) or self.every_iterations < 0:
             out.append(f"every_iterations must be an integer >= 0, got {self.every_iterations!r}")
         if not is_int(self.num_instances) or self.num_instances < 1:

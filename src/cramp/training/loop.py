@@ -112,6 +112,12 @@ class Trainer(TrainerSetup, TrainerUpdate):
                                       self.cfg.eval.max_steps)
         return {f"eval/{k}": v for k, v in results.summary().items()}
 
+    def _held_out(self, phase: str) -> tuple[dict[str, float], bool]:
+        """:meth:`evaluate`, then the best-so-far bookkeeping (``best.pt``,
+        :meth:`~cramp.training.loop_state.TrainerState.note_evaluation`); True on a new best."""
+        row = self.evaluate()
+        return row, self.note_evaluation(row, phase)
+
     # -- offline pretraining -------------------------------------------------------------------
     def _pretrain(self, writer: MetricsWriter, stop: StopFlag, start: float,
                   start_wall: float, resume: PretrainProgress | None = None) -> None:
@@ -133,8 +139,12 @@ class Trainer(TrainerSetup, TrainerUpdate):
                         "agent_steps": self.agent_steps, "wall_s": self.wall_s})
             writer.write(row, int(row.get("pretrain/updates", 0)))
 
-        evaluate = self.evaluate if self.eval_env is not None else None
-        run_pretraining(self.cfg, self.modules, self.run_dir, evaluate, write_row,
+        def evaluate() -> dict[str, float]:
+            self.wall_s = start_wall + (time.monotonic() - start)
+            return self._held_out("imitation")[0]
+
+        run_pretraining(self.cfg, self.modules, self.run_dir,
+                        evaluate if self.eval_env is not None else None, write_row,
                         lambda: stop.reason is not None,
                         seed=derive_seed(self.cfg.seed, "pretrain"), resume=resume,
                         checkpoint=checkpoint, console=self.console)
@@ -204,7 +214,10 @@ class Trainer(TrainerSetup, TrainerUpdate):
                     "time/agent_steps_per_s": frames * cfg.env.num_agents / max(t2 - t0, 1e-9),
                 })
                 if self.eval_env is not None and self.iteration % cfg.eval.every_iterations == 0:
-                    row.update(self.evaluate())
+                    results, improved = self._held_out("rl")
+                    row.update(results)
+                    # eval.patience counts RL evaluations only: the bar may be imitation's.
+                    self.evals_since_best = 0 if improved else self.evals_since_best + 1
                 writer.write(row, self.frames)
                 shown.update(console_numbers(row))
                 rl_bar.describe(f"RL it {self.iteration}")
@@ -242,6 +255,10 @@ class Trainer(TrainerSetup, TrainerUpdate):
             return "total_frames"
         if cfg.max_minutes and (time.monotonic() - start) >= cfg.max_minutes * 60:
             return "max_minutes"
+        if cfg.eval.patience and self.evals_since_best >= cfg.eval.patience:
+            log.info("no new best held-out evaluation in %d RL evaluations (eval.patience); "
+                     "best weights: %s", self.evals_since_best, self.best_path)
+            return "eval_patience"
         return None
 
 

@@ -74,8 +74,10 @@ class TrainerSetup(TrainerState):
             )
         if loaded is not None:
             self._load(loaded)
-        elif cfg.pretrain.init_from is not None:
-            self._warm_start(cfg.pretrain.init_from)
+        else:
+            self._retire_earlier_best()
+            if cfg.pretrain.init_from is not None:
+                self._warm_start(cfg.pretrain.init_from)
         return loaded.payload if loaded is not None else None
 
     def _build_run(

@@ -73,6 +73,12 @@ class TrainerState:
         self.curriculum: CurriculumFeedback | None = None
         # Bars and headline lines (cramp.training.console): logger.console_every, CRAMP_QUIET.
         self.console = Console(cfg.logger.console_every)
+        # The best held-out evaluation so far (``best_record``; its weights are ``best.pt`` with
+        # checkpoint.keep_best) and how many RL evaluations in a row did not beat it
+        # (eval.patience). Both travel in every checkpoint, so a resumed run compares against
+        # the same best.
+        self.best: dict[str, float] | None = None
+        self.evals_since_best = 0
 
     # -- warm start and resume ------------------------------------------------------------------
     def _warm_start(self, source: str) -> None:
@@ -127,6 +133,17 @@ class TrainerState:
         self.frames = int(counters["frames"])
         self.agent_steps = int(counters["agent_steps"])
         self.wall_s = float(counters["wall_s"])
+        self.best = _valid_record(counters.get("best"))
+        self.evals_since_best = int(counters.get("evals_since_best", 0))
+        on_disk = self._best_on_disk()
+        if on_disk is not None and (self.best is None or _beats(on_disk, self.best)):
+            # best.pt was written after the checkpoint resumed from (a crash in between):
+            # its record is the bar, so a worse evaluation never replaces it.
+            self.best = on_disk
+        elif on_disk is None and self.cfg.checkpoint.keep_best:
+            # best.pt is gone or was unreadable: its weights are lost, so its record is no
+            # bar and the next evaluation writes best.pt again.
+            self.best = None
         if self.curriculum is not None:
             # Level, counters and boost buffer continue where the checkpoint left them.
             self.curriculum.load_checkpoint_entry(payload["curriculum"])
@@ -157,6 +174,8 @@ class TrainerState:
                 "agent_steps": self.agent_steps,
                 "wall_s": self.wall_s,
                 "reason": reason,
+                "best": self.best,
+                "evals_since_best": self.evals_since_best,
             },
             "rng": capture_rng_state(),
         }
@@ -168,6 +187,86 @@ class TrainerState:
             self.ckpt_dir, payload, frames=self.frames, keep_last=self.cfg.checkpoint.keep_last
         )
         return self.last_checkpoint
+
+    # -- the best held-out weights --------------------------------------------------------------
+    @property
+    def best_path(self) -> Path:
+        """``<checkpoint dir>/best.pt`` (written only with ``checkpoint.keep_best``)."""
+        return self.ckpt_dir / BEST_NAME
+
+    def note_evaluation(self, row: dict[str, float], phase: str) -> bool:
+        """Compare a held-out evaluation (``eval/*`` keys) with the best so far; on a new best,
+        record it and, with ``checkpoint.keep_best``, write the network's current weights (the
+        ones that acted in the evaluation) to ``best.pt`` atomically. True on a new best."""
+        record = {
+            "success_rate": float(row["eval/success_rate"]),
+            "makespan_all": float(row["eval/makespan_all"]),
+            "frames": float(self.frames),
+            "iteration": float(self.iteration),
+            "wall_s": float(self.wall_s),
+        }
+        if self.best is not None and not _beats(record, self.best):
+            return False
+        self.best = record
+        if self.cfg.checkpoint.keep_best:
+            payload = {
+                "config_yaml": self.config_yaml,
+                "model": self.modules.network.state_dict(),
+                "counters": {
+                    "iteration": self.iteration,
+                    "frames": self.frames,
+                    "agent_steps": self.agent_steps,
+                    "wall_s": self.wall_s,
+                    "reason": f"best ({phase})",
+                },
+                "best": record,
+            }
+            self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+            ckpt.atomic_torch_save(ckpt.sealed(payload), self.best_path)
+            log.info("new best held-out evaluation (%s): success %.3f, makespan %.1f -> %s",
+                     phase, record["success_rate"], record["makespan_all"], self.best_path)
+        return True
+
+    def _retire_earlier_best(self) -> None:
+        """A fresh run in a folder that holds another run's ``best.pt`` moves it to
+        ``best.pt.earlier`` (``.earlier.<n>``) rather than comparing with it or writing over it."""
+        if self.best_path.exists():
+            moved = ckpt.set_aside(self.best_path, suffix=".earlier")
+            log.warning("fresh run: the earlier run's %s moved to %s", self.best_path, moved)
+
+    def _best_on_disk(self) -> dict[str, float] | None:
+        """The record of an existing ``best.pt``; an unreadable one is moved aside (never
+        overwritten) and None returned."""
+        path = self.best_path
+        if not path.exists():
+            return None
+        try:
+            return _valid_record(ckpt.load(path).get("best"))
+        except ckpt.CheckpointError as err:
+            moved = ckpt.set_aside(path)
+            log.warning("unreadable %s (%s): moved to %s", path, err, moved)
+            return None
+
+
+BEST_NAME = "best.pt"
+
+
+def _valid_record(record: Any) -> dict[str, float] | None:
+    """A stored best-evaluation record, or None when absent or malformed (older checkpoints)."""
+    if not isinstance(record, dict):
+        return None
+    try:
+        return {k: float(v) for k, v in record.items()}
+    except (TypeError, ValueError):
+        return None
+
+
+def _beats(new: dict[str, float], old: dict[str, float]) -> bool:
+    """Higher held-out success wins; at equal success the shorter mean makespan (failures
+    count at the cap); a tie keeps the earlier weights."""
+    if new["success_rate"] != old["success_rate"]:
+        return new["success_rate"] > old["success_rate"]
+    return new["makespan_all"] < old["makespan_all"]
 
 
 def _plain_pretrain(cfg: TrainConfig) -> dict[str, Any]:
