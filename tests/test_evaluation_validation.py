@@ -70,3 +70,23 @@ def test_bad_arguments_are_refused_at_once_before_any_instance(tmp_path, capsys,
     assert stop.value.code == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and "invalid choice: 'nope'" in err[0], err
+
+
+def test_guidance_is_checked_before_any_instance(tiny_policy_checkpoint, capsys, monkeypatch):
+    played = []
+    monkeypatch.setattr(V, "validate_checkpoint", lambda *a, **k: played.append(a))
+    assert V.main(["shipped", "--guidance", "-1"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["error: argument 'guidance' must be a finite number >= 0, got -1.0"], err
+    # The tiny checkpoint has the paper's four channels: no cost-to-go to guide with.
+    assert V.main([str(tiny_policy_checkpoint), "--guidance", "2"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "needs the cost-to-go channels" in err[0], err
+    assert played == []
+    # Masks and guidances multiply the rows: one per (execution, mask, guidance).
+    row = V.ValidationRow("shipped", "x", (1,), 1, 0.0)
+    monkeypatch.setattr(V, "validate_checkpoint", lambda *a, **k: played.append(a) or row)
+    assert V.main(["shipped", "--mask", "walls", "--mask", "valid", "--guidance", "0",
+                   "--guidance", "3"]) == 0
+    assert [(e.mask, e.guidance) for _, e, _ in played] == [
+        ("walls", 0.0), ("walls", 3.0), ("valid", 0.0), ("valid", 3.0)]

@@ -92,7 +92,8 @@ def shipped():
 
 @pytest.mark.parametrize("execution", [Execution(decode="greedy"), Execution(seed=3),
                                        Execution(decode="sample", temperature=0.5,
-                                                 mask="walls", seed=1)],
+                                                 mask="walls", seed=1),
+                                       Execution(mask="walls", guidance=2.0, seed=2)],
                          ids=lambda e: e.label())
 def test_shipped_policy_whole_episodes_are_identical(shipped, execution) -> None:
     stored, modules = shipped

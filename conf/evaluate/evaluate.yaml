@@ -17,6 +17,7 @@ decode: sample           # planner=policy: sample (softmax(logits/temperature)) 
 temperature: 1.0         # decode=sample only; > 0
 mask: valid              # planner=policy: valid (PRIMAL's mask) | walls (obstacles only) | none
 shield: none             # planner=policy: none (the pure policy) | pibt (CS-PIBT shield)
+guidance: 0.0            # planner=policy: >= 0; ranks moves toward the goal first by this much (0: the policy alone)
 progress: true           # tqdm bars and one line per set
 out: eval/${suite}/${now:%Y-%m-%d_%H-%M-%S}
 

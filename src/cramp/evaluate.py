@@ -51,6 +51,7 @@ def build_config(raw: dict[str, Any]) -> Any:
         temperature=raw.get("temperature", 1.0),
         mask=raw.get("mask", "valid"),
         shield=raw.get("shield", "none"),
+        guidance=raw.get("guidance", 0.0),
         suite_options=dict(options or {}),
     )
 

@@ -8,8 +8,8 @@ Keys (Hydra-style ``key=value`` overrides; lists as ``[a,b]``):
 * ``planner=lacam`` or ``planner=[lacam,greedy]`` (up to four panels): ``lacam``,
   ``odrmstar``, ``pibt`` (no learning), ``policy`` (``checkpoint=``, default the shipped
   policy; how it acts: ``decode=greedy|sample``, ``temperature=1.0``,
-  ``mask=valid|walls|none``, ``shield=none|pibt``, seeded by ``seed``), or the baselines
-  ``stay``, ``random``, ``greedy``;
+  ``mask=valid|walls|none``, ``shield=none|pibt``, ``guidance=0``, seeded by ``seed``), or
+  the baselines ``stay``, ``random``, ``greedy``;
 * ``max_steps`` (default: the PRIMAL cap for the map size), ``collision_system=priority``,
   ``time_limit=10``, ``cell=24`` (pixels per cell), ``out=render`` (writes ``<out>.gif`` and
   ``<out>.svg``), ``format=both|gif|svg``, ``seed=0``, ``device=cpu``.
@@ -47,8 +47,9 @@ _DEFAULTS: dict[str, Any] = {
     "temperature": 1.0,
     "mask": "valid",
     "shield": "none",
+    "guidance": 0.0,
 }
-_EXECUTION_KEYS = ("decode", "temperature", "mask", "shield", "seed")
+_EXECUTION_KEYS = ("decode", "temperature", "mask", "shield", "seed", "guidance")
 
 
 def _value(text: str) -> Any:

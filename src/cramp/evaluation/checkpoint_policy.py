@@ -18,7 +18,7 @@ import torch
 
 from cramp.evaluation.policies import PolicyProvider
 from cramp.models import policy_transforms
-from cramp.policy import Execution, acting_policy, load_policy
+from cramp.policy import Execution, acting_policy, check_guidance, load_policy
 
 __all__ = ["load_checkpoint_provider"]
 
@@ -39,6 +39,7 @@ def load_checkpoint_provider(
     execution = (execution or Execution()).validate()
     # The network does not depend on the agent count; one agent is enough to read the config.
     stored, _ = load_policy(path, 1)
+    check_guidance(execution, stored.env.heuristic_channels, str(path or "the shipped policy"))
 
     def build(num_agents: int) -> tuple[Any, Any]:
         _, modules = load_policy(path, num_agents)

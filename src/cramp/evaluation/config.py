@@ -71,6 +71,7 @@ class EvaluationConfig:
     temperature: float = 1.0
     mask: str = "valid"
     shield: str = "none"
+    guidance: float = 0.0
     suite_options: dict[str, Any] = field(default_factory=dict)
 
     def planner_problems(self) -> list[str]:
@@ -114,7 +115,8 @@ class EvaluationConfig:
         return out + self.execution_problems()
 
     def execution_problems(self) -> list[str]:
-        """The problems of the execution keys (decode, temperature, mask, shield, seed)."""
+        """The problems of the execution keys (decode, temperature, mask, shield, seed,
+        guidance)."""
         out = []
         for name, allowed in (("decode", DECODES), ("mask", MASKS), ("shield", SHIELDS)):
             value = getattr(self, name)
@@ -125,8 +127,11 @@ class EvaluationConfig:
             out.append(f"temperature must be a finite number > 0, got {t!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
             out.append(f"seed must be an integer, got {self.seed!r}")
+        g = self.guidance
+        if isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 <= g < float("inf"):
+            out.append(f"guidance must be a finite number >= 0, got {g!r}")
         changed = [name for name, default in (("decode", "sample"), ("mask", "valid"),
-                                              ("shield", "none"))
+                                              ("shield", "none"), ("guidance", 0.0))
                    if getattr(self, name) != default]
         if changed and "policy" not in self.planners:
             out.append(
@@ -138,7 +143,7 @@ class EvaluationConfig:
     def execution_options(self) -> dict[str, Any]:
         """The keyword arguments of `cramp.policy.Execution` for planner=policy."""
         return {"decode": self.decode, "temperature": self.temperature, "mask": self.mask,
-                "shield": self.shield, "seed": self.seed}
+                "shield": self.shield, "seed": self.seed, "guidance": self.guidance}
 
 
 # --------------------------------------------------------------------------------------------

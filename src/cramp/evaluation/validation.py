@@ -18,6 +18,7 @@ its own line, before any instance is played, without a traceback.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from collections.abc import Sequence
@@ -32,7 +33,7 @@ from cramp.evaluation.metrics import aggregate
 from cramp.evaluation.policies import run_policy_on_set
 from cramp.evaluation.protocol import InstanceSet
 from cramp.instances import random_instance
-from cramp.policy import CheckpointError, Execution
+from cramp.policy import MASKS, CheckpointError, Execution
 
 __all__ = ["VALIDATION_SEED", "ValidationRow", "main", "validation_sets", "validate_checkpoint"]
 
@@ -106,17 +107,20 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def argument_problems(checkpoints: Sequence[str], threads: int) -> list[str]:
+def argument_problems(checkpoints: Sequence[str], threads: int,
+                      guidance: float = 0.0) -> list[str]:
     """Every problem of the command line, one line each: checkpoints that cannot be loaded
-    (each named, as `load_checkpoint_provider` reports it) and a thread count below 1."""
+    (each named, as `load_checkpoint_provider` reports it, including a ``guidance`` > 0 for a
+    policy without cost-to-go channels) and a thread count below 1."""
     problems = []
     if threads < 1:
         problems.append(f"--threads must be >= 1, got {threads}")
     for name in dict.fromkeys(checkpoints):
-        if name == "shipped":
+        if name == "shipped" and not guidance:
             continue
         try:
-            load_checkpoint_provider(name)
+            load_checkpoint_provider(None if name == "shipped" else name,
+                                     execution=Execution(guidance=guidance))
         except (CheckpointError, ValueError, OSError) as error:
             problems.append(str(error).strip().splitlines()[0])
     return problems
@@ -132,8 +136,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="decoding(s) to validate (repeatable; default: sample, the "
                              "shipped default)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--mask", action="append", choices=MASKS,
+                        help="action mask(s) of every execution (Execution.mask; repeatable; "
+                             "default: valid)")
+    parser.add_argument("--guidance", type=float, action="append",
+                        help="cost-to-go guidance of the ranking (Execution.guidance; "
+                             "repeatable; default 0: the policy alone)")
     args = parser.parse_args(argv)
-    problems = argument_problems(args.checkpoints, args.threads)
+    guidances = args.guidance or [0.0]
+    problems = [problem for g in guidances for problem in Execution(guidance=g).problems()]
+    problems += argument_problems(args.checkpoints, args.threads,
+                                  0.0 if problems else max(guidances))
     if problems:
         for problem in problems:
             print(f"error: {problem}", file=sys.stderr)
@@ -147,9 +160,12 @@ def main(argv: Sequence[str] | None = None) -> int:
           + " ".join(f"{s.num_agents}/{s.density:g}" for s in sets))
     for name in args.checkpoints:
         for kind in args.execution or ["sample"]:
-            row = validate_checkpoint(None if name == "shipped" else name, executions[kind],
-                                      sets)
-            print(row.line(), flush=True)
+            for mask in args.mask or ["valid"]:
+                for g in guidances:
+                    execution = dataclasses.replace(executions[kind], mask=mask, guidance=g)
+                    row = validate_checkpoint(None if name == "shipped" else name, execution,
+                                              sets)
+                    print(row.line(), flush=True)
     return 0
 
 

@@ -188,7 +188,7 @@ def solve(
     ``inflation`` >= 1, default 2.0; ``lacam``: ``seed``, default 0; ``pibt``:
     ``collision_system``, ``max_steps``, ``seed``; ``policy``: ``checkpoint``,
     ``collision_system``, ``max_steps``, ``decode``, ``temperature``, ``mask``, ``shield``,
-    ``seed``, see :func:`cramp.policy.solve_with_policy`). ``success`` is True only
+    ``seed``, ``guidance``, see :func:`cramp.policy.solve_with_policy`). ``success`` is True only
     when the paths reach every goal and pass `cramp.validate`; on a time-out ``success`` is
     False, ``paths`` is None and ``info["status"]`` / ``info["reason"]`` say why. Bad arguments
     raise ``ValueError`` naming the argument.

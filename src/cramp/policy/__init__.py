@@ -31,6 +31,7 @@ from cramp.policy.decoding import (
     ActionDecoder,
     Execution,
     acting_policy,
+    check_guidance,
 )
 from cramp.policy.fast import FastActingPolicy, fast_policy
 from cramp.policy.loading import load_policy, resolve_checkpoint
@@ -65,6 +66,7 @@ __all__ = [
     "act",
     "act_on_live",
     "acting_policy",
+    "check_guidance",
     "check_options",
     "default_policy_path",
     "describe_default_policy",

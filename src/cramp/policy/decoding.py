@@ -12,6 +12,13 @@ choice of the user, not of the weights (CS-PIBT, Veerapaneni et al., ICAPS 2024)
   cells next to it); ``"none"`` scores all five.
 - ``shield``: ``"none"`` executes the decoded action as is; ``"pibt"`` hands the whole ranking
   to the CS-PIBT shield (:mod:`cramp.experts.shield`), which returns collision-free moves.
+- ``guidance``: 0 ranks by the policy alone. ``g > 0`` adds ``g`` to the score of each move
+  that shortens the agent's BFS distance to its goal, ``-g`` to each other move and 0 to
+  staying, read from the agent's own cost-to-go channels (``env.heuristic_channels``, at the
+  agent's cell), so it stays decentralised. As ``g`` grows the ranking becomes PIBT's
+  candidate order (closer, then stay, then farther) with the policy breaking the ties within
+  each group: learned tie-breaking of PIBT (Okumura and Nagai 2025 measure how much PIBT's
+  ties matter), a different thing from the policy's own choice; tables label it ``+g<g>``.
 
 Every decoding writes ``("agents", "action_order")``: the five actions of each agent, best
 first (sampling draws the order without replacement by the Gumbel-top-k trick), allowed actions
@@ -31,7 +38,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
 from cramp.contracts import MOVE_DELTA_TUPLES
-from cramp.envs.observe import CHANNEL_OBSTACLES
+from cramp.envs.observe import CHANNEL_HEURISTIC, CHANNEL_OBSTACLES
 from cramp.models import CrampModules, keys
 
 __all__ = [
@@ -42,6 +49,7 @@ __all__ = [
     "ActionDecoder",
     "Execution",
     "acting_policy",
+    "check_guidance",
 ]
 
 DECODES = ("greedy", "sample")
@@ -68,6 +76,7 @@ class Execution:
     mask: str = "valid"
     shield: str = "none"
     seed: int = 0
+    guidance: float = 0.0
 
     def problems(self) -> list[str]:
         """Every invalid argument, one message each, naming it and the allowed values."""
@@ -88,6 +97,14 @@ class Execution:
             out.append(f"argument 'temperature' must be a finite number > 0, got {t!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral):
             out.append(f"argument 'seed' must be an integer, got {self.seed!r}")
+        g = self.guidance
+        if (
+            isinstance(g, bool)
+            or not isinstance(g, numbers.Real)
+            or not math.isfinite(g)
+            or g < 0
+        ):
+            out.append(f"argument 'guidance' must be a finite number >= 0, got {g!r}")
         return out
 
     def validate(self) -> Execution:
@@ -106,7 +123,8 @@ class Execution:
         """A short name such as ``greedy/valid`` or ``sample(T=0.5)/walls+pibt``."""
         decode = self.decode if self.decode == "greedy" else f"sample(T={self.temperature:g})"
         shield = "" if self.shield == "none" else f"+{self.shield}"
-        return f"{decode}/{self.mask}{shield}"
+        guided = f"+g{self.guidance:g}" if self.guidance else ""
+        return f"{decode}/{self.mask}{shield}{guided}"
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -115,6 +133,7 @@ class Execution:
             "mask": self.mask,
             "shield": self.shield,
             "seed": int(self.seed),
+            "guidance": float(self.guidance),
         }
 
 
@@ -144,10 +163,34 @@ class ActionDecoder(nn.Module):
         free = ~torch.stack(blocked, dim=-1)
         return torch.cat([torch.ones_like(free[..., :1]), free], dim=-1)
 
-    def score(self, logits: torch.Tensor) -> torch.Tensor:
+    def score(self, logits: torch.Tensor, observation: torch.Tensor | None = None) -> torch.Tensor:
         """float32 ``[*B, A, 5]``: what the ranking sorts, best first: the logits (greedy), or
         ``logits / temperature`` plus Gumbel noise from the decoder's generator (sample; one
-        draw per call, so the same seed and calls give the same scores)."""
+        draw per call, so the same seed and calls give the same scores); plus the cost-to-go
+        term of ``guidance`` (read from ``observation``, which it then needs)."""
+        score = self._policy_score(logits)
+        if self.execution.guidance:
+            if observation is None:
+                raise ValueError("guidance needs the observation (its cost-to-go channels)")
+            score = score + float(self.execution.guidance) * self.progress(observation)
+        return score
+
+    def progress(self, observation: torch.Tensor) -> torch.Tensor:
+        """float32 ``[*B, A, 5]``: 0 for staying, +1 for a move that shortens the agent's BFS
+        distance to its goal, -1 for any other move, from channel ``4 + k`` (move ``k + 1``) at
+        the agent's own cell. Raises ``ValueError`` without the cost-to-go channels."""
+        channels = observation.shape[-3]
+        if channels < CHANNEL_HEURISTIC + 4:
+            raise ValueError(
+                f"guidance needs the cost-to-go channels (env.heuristic_channels=true, "
+                f"{CHANNEL_HEURISTIC + 4} observation channels); this observation has {channels}"
+            )
+        c = self.center
+        closer = observation[..., CHANNEL_HEURISTIC:CHANNEL_HEURISTIC + 4, c, c].to(torch.float32)
+        moves = closer.mul_(2.0).sub_(1.0)
+        return torch.cat([torch.zeros_like(moves[..., :1]), moves], dim=-1)
+
+    def _policy_score(self, logits: torch.Tensor) -> torch.Tensor:
         score = logits.to(torch.float32)
         if self.execution.decode == "sample":
             uniform = torch.rand(score.shape, generator=self.generator).to(score.device)
@@ -163,13 +206,23 @@ class ActionDecoder(nn.Module):
         self, logits: torch.Tensor, action_mask: torch.Tensor, observation: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         allowed = self.allowed(action_mask, observation)
-        score = self.score(logits)
+        score = self.score(logits, observation)
         # Best score first (stable: ties keep the lower action index, as argmax does), then
         # allowed actions before masked ones, each group still in score order.
         order = torch.sort(score, dim=-1, descending=True, stable=True).indices
         masked_last = (~allowed).gather(-1, order).to(torch.int8)
         order = order.gather(-1, torch.sort(masked_last, dim=-1, stable=True).indices)
         return order[..., 0], order
+
+
+def check_guidance(execution: Execution, heuristic_channels: bool, where: str) -> None:
+    """``ValueError`` naming ``where`` (the checkpoint) when ``execution.guidance`` is set for a
+    policy whose stored env has no cost-to-go channels to read it from."""
+    if execution.guidance and not heuristic_channels:
+        raise ValueError(
+            f"{where}: guidance={execution.guidance:g} needs the cost-to-go channels, and this "
+            "policy was trained without them (env.heuristic_channels=false); use guidance=0"
+        )
 
 
 def acting_policy(modules: CrampModules, execution: Execution, fov: int) -> TensorDictSequential:

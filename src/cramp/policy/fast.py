@@ -117,7 +117,7 @@ class FastActingPolicy(TensorDictModuleBase):
         with torch.no_grad():
             logits, next_h, next_c = self.network(obs, goal, is_init, h, c, index, offset, mask)
             allowed = self.decoder.allowed(action_mask, obs)
-            order = rank_actions(self.decoder.score(logits), allowed)
+            order = rank_actions(self.decoder.score(logits, obs), allowed)
         return [order[..., 0], order, next_h, next_c]
 
     def _write(self, td: TensorDictBase, outputs: list[torch.Tensor]) -> TensorDictBase:

@@ -20,7 +20,7 @@ from cramp.contracts import COLLISION_SYSTEMS
 from cramp.experts.registry import register_planner
 from cramp.experts.solution import Solution
 from cramp.models import policy_transforms
-from cramp.policy.decoding import Execution, acting_policy
+from cramp.policy.decoding import Execution, acting_policy, check_guidance
 from cramp.policy.loading import load_policy, resolve_checkpoint
 from cramp.policy.rollout import episode_env, run_episodes
 from cramp.policy.threads import inference_threads, torch_threads
@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 PLANNER_NAME = "policy"
-EXECUTION_OPTIONS = ("decode", "temperature", "mask", "shield", "seed")
+EXECUTION_OPTIONS = ("decode", "temperature", "mask", "shield", "seed", "guidance")
 """The `Execution` keywords ``planner="policy"`` accepts besides the protocol ones."""
 
 
@@ -84,12 +84,14 @@ def solve_with_policy(
     mask: str = "valid",
     shield: str = "none",
     seed: int = 0,
+    guidance: float = 0.0,
     threads: int | None = None,
 ) -> Solution:
     """Run the checkpoint's policy on ``instance`` for at most ``max_steps`` steps.
 
     ``checkpoint=None`` runs the shipped policy. ``decode`` / ``temperature`` / ``mask`` /
-    ``shield`` / ``seed`` choose the execution (`Execution`; same seed, same paths).
+    ``shield`` / ``seed`` / ``guidance`` choose the execution (`Execution`; same seed, same
+    paths).
     ``success`` is True iff all agents stand on their goals at the end; ``paths`` holds the
     executed positions ``[T+1, A, 2]`` up to that step (or ``max_steps``). ``time_limit`` is
     accepted for symmetry with the search planners and ignored (the episode length bounds the
@@ -102,7 +104,7 @@ def solve_with_policy(
     """
     execution = check_options(
         collision_system=collision_system, max_steps=max_steps, decode=decode,
-        temperature=temperature, mask=mask, shield=shield, seed=seed,
+        temperature=temperature, mask=mask, shield=shield, seed=seed, guidance=guidance,
     )
     inference_threads(threads)
     start = time.perf_counter()
@@ -110,6 +112,7 @@ def solve_with_policy(
         resolved = resolve_checkpoint(checkpoint)
         num_agents = int(instance.num_agents)
         stored, modules = load_policy(resolved, num_agents)
+        check_guidance(execution, stored.env.heuristic_channels, str(resolved))
         env = episode_env(
             [instance], stored.env, collision_system, max_steps,
             transform=policy_transforms(stored.model, num_agents),
