@@ -90,3 +90,16 @@ def test_guidance_is_checked_before_any_instance(tiny_policy_checkpoint, capsys,
                    "--guidance", "3"]) == 0
     assert [(e.mask, e.guidance) for _, e, _ in played] == [
         ("walls", 0.0), ("walls", 3.0), ("valid", 0.0), ("valid", 3.0)]
+
+
+def test_large_map_cells_follow_the_twelve_unchanged():
+    small = V.validation_sets(per_cell=2)
+    large = V.validation_sets(per_cell=2, large_maps=True)
+    assert len(large) == len(small) + 3
+    for a, b in zip(small, large, strict=False):
+        assert a.name == b.name and all(
+            np.array_equal(x.grid, y.grid) and np.array_equal(x.goals, y.goals)
+            for x, y in zip(a.instances, b.instances, strict=True))
+    assert [(s.size, s.num_agents, s.density, s.max_steps) for s in large[-3:]] == [
+        (40, 32, 0.3, 256), (40, 64, 0.3, 256), (80, 64, 0.3, 384)]
+    assert all(i.grid.shape == (s.size, s.size) for s in large[-3:] for i in s.instances)

@@ -5,7 +5,9 @@ Never the benchmark sets (they are for evaluation only): fresh random 20x20 inst
 agents at obstacle densities 0.1 / 0.2 / 0.3 (the Table I region where policies differ), then
 64 agents at densities 0 / 0.1 / 0.2 (Table I's large-team row, where step 5 regressed unseen;
 drawn after the first nine so those stay the instances earlier results used), under
-the paper's protocol (priority collisions, 256 steps). Weights are compared by the number of
+the paper's protocol (priority collisions, 256 steps). ``--large-maps`` appends 40x40 and
+80x80 cells at density 0.3 (32 and 64 agents; 256 and 384 steps) for weights trained on larger
+maps, drawn after the twelve so those stay the same. Weights are compared by the number of
 solved instances under the execution they will be shipped with::
 
     python -m cramp.evaluation.validation shipped runs/learner5 --execution sample
@@ -42,23 +44,31 @@ TEAMS = (8, 16, 32)
 DENSITIES = (0.1, 0.2, 0.3)
 # Cells drawn after the TEAMS x DENSITIES grid (appended, so the first nine are unchanged).
 LARGE_TEAM_CELLS = ((64, 0.0), (64, 0.1), (64, 0.2))
+# With large_maps=True (``--large-maps``), drawn after all of the above: (size, density, agents,
+# step cap), the caps of the `large` suite's protocol (256 on 40x40, 384 on 80x80).
+LARGE_MAP_CELLS = ((40, 0.3, 32, 256), (40, 0.3, 64, 256), (80, 0.3, 64, 384))
 PER_CELL = 16
 SIZE = 20
 MAX_STEPS = 256
 
 
-def validation_sets(seed: int = VALIDATION_SEED, per_cell: int = PER_CELL) -> list[InstanceSet]:
+def validation_sets(seed: int = VALIDATION_SEED, per_cell: int = PER_CELL,
+                    large_maps: bool = False) -> list[InstanceSet]:
     """The twelve cells, drawn from one generator in a fixed order (teams outer, densities
     inner, then ``LARGE_TEAM_CELLS``), so the set is the same on every machine and in every
-    run."""
+    run; with ``large_maps`` the three ``LARGE_MAP_CELLS`` follow (the twelve unchanged)."""
     rng = np.random.default_rng(seed)
     out = []
-    cells = [(a, d) for a in TEAMS for d in DENSITIES] + list(LARGE_TEAM_CELLS)
-    for agents, density in cells:
-        instances = [random_instance(SIZE, density, agents, rng) for _ in range(per_cell)]
+    cells = [(SIZE, d, a, MAX_STEPS) for a in TEAMS for d in DENSITIES]
+    cells += [(SIZE, d, a, MAX_STEPS) for a, d in LARGE_TEAM_CELLS]
+    if large_maps:
+        cells += list(LARGE_MAP_CELLS)
+    for size, density, agents, max_steps in cells:
+        instances = [random_instance(size, density, agents, rng) for _ in range(per_cell)]
+        name = f"{agents}a_d{density}" if size == SIZE else f"{size}x{size}_{agents}a_d{density}"
         out.append(InstanceSet(
-            suite="validation", name=f"{agents}a_d{density}", num_agents=agents, size=SIZE,
-            density=density, max_steps=MAX_STEPS, collision_system="priority",
+            suite="validation", name=name, num_agents=agents, size=size,
+            density=density, max_steps=max_steps, collision_system="priority",
             instances=instances,
         ))
     return out
@@ -136,6 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="decoding(s) to validate (repeatable; default: sample, the "
                              "shipped default)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--large-maps", action="store_true",
+                        help="append the 40x40 and 80x80 cells (LARGE_MAP_CELLS)")
     parser.add_argument("--mask", action="append", choices=MASKS,
                         help="action mask(s) of every execution (Execution.mask; repeatable; "
                              "default: valid)")
@@ -154,10 +166,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     executions = {"greedy": Execution(decode="greedy"), "sample": Execution(decode="sample"),
                   "shield": Execution(decode="sample", shield="pibt")}
-    sets = validation_sets()
+    sets = validation_sets(large_maps=args.large_maps)
     # Columns: agents / density of each cell, in order.
     print(f"{'checkpoint':32s} {'execution':22s} "
-          + " ".join(f"{s.num_agents}/{s.density:g}" for s in sets))
+          + " ".join(f"{s.num_agents}/{s.density:g}" if s.size == SIZE
+                     else f"{s.size}:{s.num_agents}/{s.density:g}" for s in sets))
     for name in args.checkpoints:
         for kind in args.execution or ["sample"]:
             for mask in args.mask or ["valid"]:
