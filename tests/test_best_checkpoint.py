@@ -165,3 +165,30 @@ def test_bad_values_are_named() -> None:
     assert "eval.patience" in text and "checkpoint.keep_best" in text
     with pytest.raises(ConfigError, match="patience needs evaluations"):
         _cfg("eval.patience=2", "eval.every_iterations=0")
+
+
+def test_a_foreign_best_pt_or_another_held_out_set_is_moved_aside_not_overwritten(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    Script(imitation=[0.5], rl=[0.25]).install(monkeypatch)
+    assert run_training(_cfg("total_frames=640", "eval.patience=1"), tmp_path) == 0
+    folder = tmp_path / "checkpoints"
+    # A readable checkpoint without a best record (e.g. a step file copied there by hand).
+    step = ckpt.step_checkpoints(folder)[0][1]
+    (folder / "best.pt").write_bytes(step.read_bytes())
+    copied = (folder / "best.pt").read_bytes()
+    Script(imitation=[0.0], rl=[0.125]).install(monkeypatch)
+    assert run_training(_cfg("total_frames=320", "resume=true"), tmp_path) == 0
+    assert (folder / "best.pt.earlier").read_bytes() == copied
+    # The bar went with it: 0.125 is the new best, with patience counted from there.
+    assert ckpt.load(folder / "best.pt")["best"]["success_rate"] == 0.125
+    latest = ckpt.load(folder / "latest.pt")
+    assert latest["counters"]["evals_since_best"] == 0
+
+    # Resumed on another held-out set: the old bar and best.pt no longer compare.
+    previous = (folder / "best.pt").read_bytes()
+    Script(imitation=[0.0], rl=[0.0625]).install(monkeypatch)
+    assert run_training(_cfg("total_frames=448", "resume=true", "eval.num_instances=3"),
+                        tmp_path) == 0
+    assert (folder / "best.pt.earlier.1").read_bytes() == previous
+    assert ckpt.load(folder / "best.pt")["best"]["success_rate"] == 0.0625

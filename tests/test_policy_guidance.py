@@ -97,3 +97,21 @@ def test_one_agent_under_strong_guidance_walks_a_shortest_path(shield: str) -> N
         solution = cramp.solve(instance, planner="policy", mask="walls", shield=shield,
                                guidance=100.0, seed=seed)
         assert solution.success and solution.makespan == distance
+
+
+def test_guidance_leaves_a_float_observation_as_it_was() -> None:
+    obs = _observation([[1, 0, 0, 1]]).to(torch.float32)
+    before = obs.clone()
+    ActionDecoder(Execution(guidance=2.0), fov=10)(
+        torch.zeros(1, 1, 5), torch.ones(1, 1, 5, dtype=torch.bool), obs)
+    assert torch.equal(obs, before)
+
+
+def test_guided_rows_are_their_own_kind() -> None:
+    from cramp.evaluation.tables import ROW_KINDS, row_kind
+
+    assert "guided" in ROW_KINDS
+    assert row_kind("policy", shielded=True, guided=True) == "guided"
+    assert row_kind("policy", guided=True) == "guided"
+    assert row_kind("policy", shielded=True) == "shielded"
+    assert row_kind("pibt", guided=True) == "no learning"

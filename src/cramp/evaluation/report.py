@@ -326,6 +326,7 @@ def _pooled(members: list[_Entry]) -> _Entry:
     for member in members[1:]:
         for what, mine, theirs in (("planner", member.planner, first.planner),
                                    ("row kind", member.kind, first.kind),
+                                   ("execution", member.execution, first.execution),
                                    ("instance limit", member.run.limit, first.run.limit)):
             if mine != theirs:
                 raise ReportError(
@@ -365,6 +366,7 @@ def _check_protocols(entries: Sequence[_Entry]) -> None:
 _ROLES = {
     "pure": "learned policy, pure",
     "shielded": "learned policy through the CS-PIBT shield",
+    "guided": "learned policy with cost-to-go guidance",
     "no learning": "no learning",
     "centralised": "centralised reference",
     "baseline": "baseline",

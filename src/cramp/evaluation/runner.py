@@ -182,8 +182,10 @@ def _execution(config: EvaluationConfig) -> Execution:
 
 def _kinds(config: EvaluationConfig) -> dict[str, str]:
     """Each planner's row kind (`tables.row_kind`), the policy's from its execution."""
+    execution = _execution(config)
     return {
-        planner: tables.row_kind(planner, shielded=_execution(config).shielded)
+        planner: tables.row_kind(planner, shielded=execution.shielded,
+                                 guided=execution.guidance > 0)
         for planner in config.planners
     }
 

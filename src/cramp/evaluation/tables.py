@@ -59,9 +59,11 @@ BASELINE_PLANNERS = BASELINE_POLICIES
 UNRANKED_PLANNERS = (*REFERENCE_PLANNERS, *NO_LEARNING_PLANNERS, *BASELINE_PLANNERS)
 """Measured rows printed but not ranked: the centralised references, the no-learning planners
 and the sanity baselines."""
-ROW_KINDS = ("pure", "shielded", "no learning", "centralised", "baseline")
+ROW_KINDS = ("pure", "shielded", "guided", "no learning", "centralised", "baseline")
 """What a measured row is: ``pure`` a learned policy acting alone (the paper's methods are all
 pure); ``shielded`` a learned policy whose action ranking went through the CS-PIBT shield;
+``guided`` a learned policy whose ranking was guided by the cost-to-go (``guidance`` > 0),
+through the shield or not;
 ``no learning`` PIBT alone; ``centralised`` LaCAM / ODrM* plans; ``baseline`` the sanity
 policies. Only ``pure`` rows are ranked against the paper's rows."""
 
@@ -169,15 +171,17 @@ def _measured_cell(summary: Mapping[str, Any] | None, metric: str) -> Cell:
     return float(summary[f"{name}_success"])
 
 
-def row_kind(planner: str, shielded: bool = False) -> str:
+def row_kind(planner: str, shielded: bool = False, guided: bool = False) -> str:
     """The `ROW_KINDS` entry of a measured planner (a learned one is ``pure`` unless
-    ``shielded``)."""
+    ``guided`` or ``shielded``, in that order)."""
     if planner in REFERENCE_PLANNERS:
         return "centralised"
     if planner in NO_LEARNING_PLANNERS:
         return "no learning"
     if planner in BASELINE_PLANNERS:
         return "baseline"
+    if guided:
+        return "guided"
     return "shielded" if shielded else "pure"
 
 
@@ -243,8 +247,9 @@ def table1_markdown(
         "**Bold** best, _italic_ second best among the paper's rows and the measured *pure* "
         "policies (a learned policy acting alone, as every paper row does). Not ranked: "
         "*shielded* rows (the policy's action ranking executed through the CS-PIBT collision "
-        "shield), *no learning* rows (PIBT on BFS distances), *centralised* planners and the "
-        "*baseline* policies."
+        "shield), *guided* rows (the ranking guided by the cost-to-go: PIBT's order with the "
+        "policy breaking ties when shielded), *no learning* rows (PIBT on BFS distances), "
+        "*centralised* planners and the *baseline* policies."
     )
     return "\n".join(lines) + "\n"
 
@@ -352,7 +357,8 @@ def pogema_markdown(
         "Means over the listed maps, all episodes (POGEMA's convention): SoC and makespan count "
         "an agent's arrival step + 1 and an unfinished agent as the 128-step cap. SCRIMP's "
         "published results are not a bare policy: they come from its own conflict resolution "
-        "(value-based tie-breaking) over sampled actions, so they compare with *shielded* rows; "
+        "(value-based tie-breaking) over sampled actions, so they compare with *shielded* (and "
+        "*guided*) rows; "
         "*pure* rows are the policy acting alone, *no learning* rows PIBT on BFS distances."
     )
     return "\n".join(lines) + "\n"

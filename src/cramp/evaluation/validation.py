@@ -94,7 +94,7 @@ class ValidationRow:
         nine = len(TEAMS) * len(DENSITIES)
         first = (f" (first {nine} cells {sum(self.successes[:nine])}/{self.per_cell * nine})"
                  if len(self.successes) > nine else "")
-        return (f"{self.checkpoint:32s} {self.execution:22s} {cells} | "
+        return (f"{self.checkpoint:32s} {self.execution:28s} {cells} | "
                 f"{self.total}/{count}{first} ({self.seconds:.0f} s)")
 
 
@@ -168,7 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   "shield": Execution(decode="sample", shield="pibt")}
     sets = validation_sets(large_maps=args.large_maps)
     # Columns: agents / density of each cell, in order.
-    print(f"{'checkpoint':32s} {'execution':22s} "
+    print(f"{'checkpoint':32s} {'execution':28s} "
           + " ".join(f"{s.num_agents}/{s.density:g}" if s.size == SIZE
                      else f"{s.size}:{s.num_agents}/{s.density:g}" for s in sets))
     for name in args.checkpoints:

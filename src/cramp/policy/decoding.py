@@ -186,8 +186,9 @@ class ActionDecoder(nn.Module):
                 f"{CHANNEL_HEURISTIC + 4} observation channels); this observation has {channels}"
             )
         c = self.center
-        closer = observation[..., CHANNEL_HEURISTIC:CHANNEL_HEURISTIC + 4, c, c].to(torch.float32)
-        moves = closer.mul_(2.0).sub_(1.0)
+        # Out of place: .to() returns the caller's tensor itself when it is float32 already.
+        closer = observation[..., CHANNEL_HEURISTIC:CHANNEL_HEURISTIC + 4, c, c]
+        moves = closer.to(torch.float32) * 2.0 - 1.0
         return torch.cat([torch.zeros_like(moves[..., :1]), moves], dim=-1)
 
     def _policy_score(self, logits: torch.Tensor) -> torch.Tensor:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,7 @@ class TrainerState:
         # checkpoint.keep_best) and how many RL evaluations in a row did not beat it
         # (eval.patience). Both travel in every checkpoint, so a resumed run compares against
         # the same best.
-        self.best: dict[str, float] | None = None
+        self.best: dict[str, Any] | None = None
         self.evals_since_best = 0
 
     # -- warm start and resume ------------------------------------------------------------------
@@ -133,17 +134,7 @@ class TrainerState:
         self.frames = int(counters["frames"])
         self.agent_steps = int(counters["agent_steps"])
         self.wall_s = float(counters["wall_s"])
-        self.best = _valid_record(counters.get("best"))
-        self.evals_since_best = int(counters.get("evals_since_best", 0))
-        on_disk = self._best_on_disk()
-        if on_disk is not None and (self.best is None or _beats(on_disk, self.best)):
-            # best.pt was written after the checkpoint resumed from (a crash in between):
-            # its record is the bar, so a worse evaluation never replaces it.
-            self.best = on_disk
-        elif on_disk is None and self.cfg.checkpoint.keep_best:
-            # best.pt is gone or was unreadable: its weights are lost, so its record is no
-            # bar and the next evaluation writes best.pt again.
-            self.best = None
+        self._restore_best(counters)
         if self.curriculum is not None:
             # Level, counters and boost buffer continue where the checkpoint left them.
             self.curriculum.load_checkpoint_entry(payload["curriculum"])
@@ -198,12 +189,13 @@ class TrainerState:
         """Compare a held-out evaluation (``eval/*`` keys) with the best so far; on a new best,
         record it and, with ``checkpoint.keep_best``, write the network's current weights (the
         ones that acted in the evaluation) to ``best.pt`` atomically. True on a new best."""
-        record = {
+        record: dict[str, Any] = {
             "success_rate": float(row["eval/success_rate"]),
             "makespan_all": float(row["eval/makespan_all"]),
             "frames": float(self.frames),
             "iteration": float(self.iteration),
             "wall_s": float(self.wall_s),
+            "held_out": self._held_out_key(),
         }
         if self.best is not None and not _beats(record, self.best):
             return False
@@ -227,6 +219,38 @@ class TrainerState:
                      phase, record["success_rate"], record["makespan_all"], self.best_path)
         return True
 
+    def _held_out_key(self) -> str:
+        """What makes two evaluations comparable: the held-out set's settings (``eval`` but its
+        schedule) and the env rules it is played under."""
+        settings = to_plain_dict(self.cfg)["eval"]
+        for schedule in ("every_iterations", "patience"):
+            settings.pop(schedule, None)
+        return json.dumps({"eval": settings, "env": to_plain_dict(self.cfg)["env"]},
+                          sort_keys=True, default=str)
+
+    def _restore_best(self, counters: dict[str, Any]) -> None:
+        """The bar and the patience count of a resumed run (see ``note_evaluation``)."""
+        key = self._held_out_key()
+        self.best = _valid_record(counters.get("best"), key)
+        try:
+            self.evals_since_best = max(0, int(counters.get("evals_since_best", 0)))
+        except (TypeError, ValueError):
+            self.evals_since_best = 0
+        if self.best is None:
+            self.evals_since_best = 0
+        on_disk = self._best_on_disk(key)
+        if on_disk is not None and (self.best is None or _beats(on_disk, self.best)):
+            # best.pt was written after the checkpoint resumed from (a crash in between):
+            # its record is the bar, so a worse evaluation never replaces it, and the
+            # evaluation that wrote it counts as a new best.
+            self.best = on_disk
+            self.evals_since_best = 0
+        elif on_disk is None and self.cfg.checkpoint.keep_best:
+            # best.pt is gone, unreadable or of another held-out set: its weights are not
+            # there, so its record is no bar and the next evaluation writes best.pt again.
+            self.best = None
+            self.evals_since_best = 0
+
     def _retire_earlier_best(self) -> None:
         """A fresh run in a folder that holds another run's ``best.pt`` moves it to
         ``best.pt.earlier`` (``.earlier.<n>``) rather than comparing with it or writing over it."""
@@ -234,34 +258,48 @@ class TrainerState:
             moved = ckpt.set_aside(self.best_path, suffix=".earlier")
             log.warning("fresh run: the earlier run's %s moved to %s", self.best_path, moved)
 
-    def _best_on_disk(self) -> dict[str, float] | None:
-        """The record of an existing ``best.pt``; an unreadable one is moved aside (never
-        overwritten) and None returned."""
+    def _best_on_disk(self, key: str) -> dict[str, Any] | None:
+        """The record of an existing ``best.pt`` made on the held-out set ``key``. Anything else
+        there is moved aside, never overwritten, and None returned: an unreadable file to
+        ``best.pt.unreadable``, a readable one without such a record (another held-out set, or
+        a file that was not written as ``best.pt``) to ``best.pt.earlier``."""
         path = self.best_path
         if not path.exists():
             return None
         try:
-            return _valid_record(ckpt.load(path).get("best"))
+            record = _valid_record(ckpt.load(path).get("best"), key)
         except ckpt.CheckpointError as err:
             moved = ckpt.set_aside(path)
             log.warning("unreadable %s (%s): moved to %s", path, err, moved)
             return None
+        if record is None:
+            moved = ckpt.set_aside(path, suffix=".earlier")
+            log.warning("%s holds no best evaluation of this run's held-out set: moved to %s",
+                        path, moved)
+        return record
 
 
 BEST_NAME = "best.pt"
 
 
-def _valid_record(record: Any) -> dict[str, float] | None:
-    """A stored best-evaluation record, or None when absent or malformed (older checkpoints)."""
-    if not isinstance(record, dict):
+_RECORD_NUMBERS = ("success_rate", "makespan_all", "frames", "iteration", "wall_s")
+
+
+def _valid_record(record: Any, key: str) -> dict[str, Any] | None:
+    """A stored best-evaluation record of the held-out set ``key``, or None when it is absent,
+    malformed (older checkpoints, other files) or of another held-out set."""
+    if not isinstance(record, dict) or record.get("held_out") != key:
         return None
     try:
-        return {k: float(v) for k, v in record.items()}
-    except (TypeError, ValueError):
+        numbers = {k: float(record[k]) for k in _RECORD_NUMBERS}
+    except (KeyError, TypeError, ValueError):
         return None
+    if not all(math.isfinite(v) for v in numbers.values()):
+        return None
+    return {**numbers, "held_out": key}
 
 
-def _beats(new: dict[str, float], old: dict[str, float]) -> bool:
+def _beats(new: dict[str, Any], old: dict[str, Any]) -> bool:
     """Higher held-out success wins; at equal success the shorter mean makespan (failures
     count at the cap); a tie keeps the earlier weights."""
     if new["success_rate"] != old["success_rate"]:
