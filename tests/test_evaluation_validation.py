@@ -103,3 +103,15 @@ def test_large_map_cells_follow_the_twelve_unchanged():
     assert [(s.size, s.num_agents, s.density, s.max_steps) for s in large[-3:]] == [
         (40, 32, 0.3, 256), (40, 64, 0.3, 256), (80, 64, 0.3, 384)]
     assert all(i.grid.shape == (s.size, s.size) for s in large[-3:] for i in s.instances)
+
+
+def test_temperatures_multiply_the_sampled_rows_only(monkeypatch, capsys):
+    played = []
+    row = V.ValidationRow("shipped", "x", (1,), 1, 0.0)
+    monkeypatch.setattr(V, "validate_checkpoint", lambda *a, **k: played.append(a) or row)
+    assert V.main(["shipped", "--execution", "greedy", "--execution", "sample",
+                   "--temperature", "0.5", "--temperature", "2"]) == 0
+    assert [(e.decode, e.temperature) for _, e, _ in played] == [
+        ("greedy", 1.0), ("sample", 0.5), ("sample", 2.0)]
+    assert V.main(["shipped", "--temperature", "0"]) == 2
+    assert "temperature" in capsys.readouterr().err

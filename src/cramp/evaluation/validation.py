@@ -151,12 +151,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--mask", action="append", choices=MASKS,
                         help="action mask(s) of every execution (Execution.mask; repeatable; "
                              "default: valid)")
+    parser.add_argument("--temperature", type=float, action="append",
+                        help="sampling temperature(s) of the sampled executions (repeatable; "
+                             "default 1)")
     parser.add_argument("--guidance", type=float, action="append",
                         help="cost-to-go guidance of the ranking (Execution.guidance; "
                              "repeatable; default 0: the policy alone)")
     args = parser.parse_args(argv)
     guidances = args.guidance or [0.0]
+    temperatures = args.temperature or [1.0]
     problems = [problem for g in guidances for problem in Execution(guidance=g).problems()]
+    problems += [problem for t in temperatures
+                 for problem in Execution(temperature=t).problems()]
     problems += argument_problems(args.checkpoints, args.threads,
                                   0.0 if problems else max(guidances))
     if problems:
@@ -173,12 +179,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                      else f"{s.size}:{s.num_agents}/{s.density:g}" for s in sets))
     for name in args.checkpoints:
         for kind in args.execution or ["sample"]:
-            for mask in args.mask or ["valid"]:
-                for g in guidances:
-                    execution = dataclasses.replace(executions[kind], mask=mask, guidance=g)
-                    row = validate_checkpoint(None if name == "shipped" else name, execution,
-                                              sets)
-                    print(row.line(), flush=True)
+            variants = [(mask, t, g) for mask in args.mask or ["valid"]
+                        for t in (temperatures if kind != "greedy" else [1.0])
+                        for g in guidances]
+            for mask, t, g in variants:
+                execution = dataclasses.replace(executions[kind], mask=mask, temperature=t,
+                                                guidance=g)
+                row = validate_checkpoint(None if name == "shipped" else name, execution, sets)
+                print(row.line(), flush=True)
     return 0
 
 
