@@ -63,6 +63,12 @@ ACTION_ORDER = keys.agent_key("action_order")
 _MOVE_OFFSETS = MOVE_DELTA_TUPLES
 
 
+def _finite(value: Any) -> bool:
+    """A finite real number (not a bool, which Python counts as an integer)."""
+    return (not isinstance(value, bool) and isinstance(value, numbers.Real)
+            and math.isfinite(value))
+
+
 @dataclass(frozen=True)
 class Execution:
     """How a policy acts: ``decode``, ``temperature`` (sample only), ``mask``, ``shield`` and the
@@ -88,22 +94,12 @@ class Execution:
                     f"argument '{name}': unknown value {value!r}; allowed: {', '.join(allowed)}"
                 )
         t = self.temperature
-        if (
-            isinstance(t, bool)
-            or not isinstance(t, numbers.Real)
-            or not math.isfinite(t)
-            or t <= 0
-        ):
+        if not _finite(t) or t <= 0:
             out.append(f"argument 'temperature' must be a finite number > 0, got {t!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral):
             out.append(f"argument 'seed' must be an integer, got {self.seed!r}")
         g = self.guidance
-        if (
-            isinstance(g, bool)
-            or not isinstance(g, numbers.Real)
-            or not math.isfinite(g)
-            or g < 0
-        ):
+        if not _finite(g) or g < 0:
             out.append(f"argument 'guidance' must be a finite number >= 0, got {g!r}")
         return out
 

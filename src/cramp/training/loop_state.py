@@ -32,6 +32,9 @@ from cramp.training.curriculum_feedback import CurriculumFeedback
 from cramp.training.pretrain_resume import PretrainProgress
 from cramp.training.rng import capture_rng_state
 
+BEST_NAME = "best.pt"
+"""The best held-out weights of a run, beside its step checkpoints (``checkpoint.keep_best``)."""
+
 # The Trainer's records keep the loop's logger name, whichever of its modules writes them.
 log = logging.getLogger(f"{__package__}.loop")
 
@@ -74,12 +77,13 @@ class TrainerState:
         self.curriculum: CurriculumFeedback | None = None
         # Bars and headline lines (cramp.training.console): logger.console_every, CRAMP_QUIET.
         self.console = Console(cfg.logger.console_every)
-        # The best held-out evaluation so far (``best_record``; its weights are ``best.pt`` with
+        # The best held-out evaluation so far (its weights are ``best.pt`` with
         # checkpoint.keep_best) and how many RL evaluations in a row did not beat it
         # (eval.patience). Both travel in every checkpoint, so a resumed run compares against
-        # the same best.
+        # the same best; ``held_out_key`` says which held-out set a record belongs to.
         self.best: dict[str, Any] | None = None
         self.evals_since_best = 0
+        self.held_out_key = _held_out_key(cfg)
 
     # -- warm start and resume ------------------------------------------------------------------
     def _warm_start(self, source: str) -> None:
@@ -153,6 +157,10 @@ class TrainerState:
                  self.frames)
 
     # -- checkpoints ----------------------------------------------------------------------------
+    def _counters(self, reason: str) -> dict[str, Any]:
+        return {"iteration": self.iteration, "frames": self.frames,
+                "agent_steps": self.agent_steps, "wall_s": self.wall_s, "reason": reason}
+
     def save_checkpoint(self, reason: str) -> Path:
         payload = {
             "config_yaml": self.config_yaml,
@@ -160,11 +168,7 @@ class TrainerState:
             "loss": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "counters": {
-                "iteration": self.iteration,
-                "frames": self.frames,
-                "agent_steps": self.agent_steps,
-                "wall_s": self.wall_s,
-                "reason": reason,
+                **self._counters(reason),
                 "best": self.best,
                 "evals_since_best": self.evals_since_best,
             },
@@ -195,7 +199,7 @@ class TrainerState:
             "frames": float(self.frames),
             "iteration": float(self.iteration),
             "wall_s": float(self.wall_s),
-            "held_out": self._held_out_key(),
+            "held_out": self.held_out_key,
         }
         if self.best is not None and not _beats(record, self.best):
             return False
@@ -204,13 +208,7 @@ class TrainerState:
             payload = {
                 "config_yaml": self.config_yaml,
                 "model": self.modules.network.state_dict(),
-                "counters": {
-                    "iteration": self.iteration,
-                    "frames": self.frames,
-                    "agent_steps": self.agent_steps,
-                    "wall_s": self.wall_s,
-                    "reason": f"best ({phase})",
-                },
+                "counters": self._counters(f"best ({phase})"),
                 "best": record,
             }
             self.ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -219,18 +217,9 @@ class TrainerState:
                      phase, record["success_rate"], record["makespan_all"], self.best_path)
         return True
 
-    def _held_out_key(self) -> str:
-        """What makes two evaluations comparable: the held-out set's settings (``eval`` but its
-        schedule) and the env rules it is played under."""
-        settings = to_plain_dict(self.cfg)["eval"]
-        for schedule in ("every_iterations", "patience"):
-            settings.pop(schedule, None)
-        return json.dumps({"eval": settings, "env": to_plain_dict(self.cfg)["env"]},
-                          sort_keys=True, default=str)
-
     def _restore_best(self, counters: dict[str, Any]) -> None:
         """The bar and the patience count of a resumed run (see ``note_evaluation``)."""
-        key = self._held_out_key()
+        key = self.held_out_key
         self.best = _valid_record(counters.get("best"), key)
         try:
             self.evals_since_best = max(0, int(counters.get("evals_since_best", 0)))
@@ -279,7 +268,12 @@ class TrainerState:
         return record
 
 
-BEST_NAME = "best.pt"
+def _held_out_key(cfg: TrainConfig) -> str:
+    """What makes two evaluations comparable: the held-out set's settings (``eval`` but its
+    schedule) and the env rules it is played under."""
+    tree = to_plain_dict(cfg)
+    settings = {k: v for k, v in tree["eval"].items() if k not in ("every_iterations", "patience")}
+    return json.dumps({"eval": settings, "env": tree["env"]}, sort_keys=True, default=str)
 
 
 _RECORD_NUMBERS = ("success_rate", "makespan_all", "frames", "iteration", "wall_s")
