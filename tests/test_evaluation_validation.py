@@ -115,3 +115,29 @@ def test_temperatures_multiply_the_sampled_rows_only(monkeypatch, capsys):
         ("greedy", 1.0), ("sample", 0.5), ("sample", 2.0)]
     assert V.main(["shipped", "--temperature", "0"]) == 2
     assert "temperature" in capsys.readouterr().err
+
+
+def test_further_draws_are_independent_of_the_standard_set(monkeypatch, capsys):
+    assert V.draw_seed(0) == V.VALIDATION_SEED
+    standard = V.validation_sets(V.draw_seed(0), per_cell=2)
+    second = V.validation_sets(V.draw_seed(1), per_cell=3)
+    assert [s.name for s in second] == [s.name for s in standard]
+    assert all(len(s.instances) == 3 for s in second)
+    grids = {i.grid.tobytes() for s in standard if s.density > 0 for i in s.instances}
+    assert not any(i.grid.tobytes() in grids for s in second if s.density > 0
+                   for i in s.instances)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="draw"):
+            V.draw_seed(bad)
+    played = []
+    row = V.ValidationRow("shipped", "x", (1,), 1, 0.0)
+    monkeypatch.setattr(V, "validate_checkpoint", lambda *a, **k: played.append(a) or row)
+    assert V.main(["shipped", "--draw", "2", "--per-cell", "1"]) == 0
+    sets = played[0][2]
+    assert all(len(s.instances) == 1 for s in sets)
+    want = V.validation_sets(V.draw_seed(2), per_cell=1)
+    assert np.array_equal(sets[0].instances[0].goals, want[0].instances[0].goals)
+    assert "draw 2" in capsys.readouterr().out
+    assert V.main(["shipped", "--draw", "-1", "--per-cell", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--draw" in err and "--per-cell" in err

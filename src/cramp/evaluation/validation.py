@@ -12,6 +12,11 @@ solved instances under the execution they will be shipped with::
 
     python -m cramp.evaluation.validation shipped runs/learner5 --execution sample
 
+A margin of a few instances is within the noise of 16-instance cells. ``--draw k`` (k >= 1)
+plays a further, independent draw of the same cells (seed ``VALIDATION_SEED + k``; draw 0 is
+the standard set), and ``--per-cell`` sets how many instances each cell holds, so a margin
+seen on the standard set can be confirmed on instances that did not select it.
+
 prints one row per checkpoint and execution: success % per cell and the total. Exit status: 0
 done; 2 a user error (a checkpoint that cannot be loaded, a bad argument), every problem on
 its own line, before any instance is played, without a traceback.
@@ -37,7 +42,8 @@ from cramp.evaluation.protocol import InstanceSet
 from cramp.instances import random_instance
 from cramp.policy import MASKS, CheckpointError, Execution
 
-__all__ = ["VALIDATION_SEED", "ValidationRow", "main", "validation_sets", "validate_checkpoint"]
+__all__ = ["VALIDATION_SEED", "ValidationRow", "draw_seed", "main", "validation_sets",
+           "validate_checkpoint"]
 
 VALIDATION_SEED = 20261217
 TEAMS = (8, 16, 32)
@@ -50,6 +56,14 @@ LARGE_MAP_CELLS = ((40, 0.3, 32, 256), (40, 0.3, 64, 256), (80, 0.3, 64, 384))
 PER_CELL = 16
 SIZE = 20
 MAX_STEPS = 256
+
+
+def draw_seed(draw: int) -> int:
+    """Seed of validation draw ``draw`` (0: the standard set; k >= 1: further independent
+    draws of the same cells, for confirming a margin on instances that did not select it)."""
+    if isinstance(draw, bool) or not isinstance(draw, (int, np.integer)) or draw < 0:
+        raise ValueError(f"a validation draw is an int >= 0, got {draw!r}")
+    return VALIDATION_SEED + int(draw)
 
 
 def validation_sets(seed: int = VALIDATION_SEED, per_cell: int = PER_CELL,
@@ -146,6 +160,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="decoding(s) to validate (repeatable; default: sample, the "
                              "shipped default)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--draw", type=int, default=0,
+                        help="which draw of the cells (default 0, the standard set; k >= 1: an "
+                             "independent draw with seed VALIDATION_SEED + k)")
+    parser.add_argument("--per-cell", type=int, default=PER_CELL,
+                        help=f"instances per cell (default {PER_CELL})")
     parser.add_argument("--large-maps", action="store_true",
                         help="append the 40x40 and 80x80 cells (LARGE_MAP_CELLS)")
     parser.add_argument("--mask", action="append", choices=MASKS,
@@ -163,6 +182,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     problems = [problem for g in guidances for problem in Execution(guidance=g).problems()]
     problems += [problem for t in temperatures
                  for problem in Execution(temperature=t).problems()]
+    if args.draw < 0:
+        problems.append(f"--draw must be >= 0, got {args.draw}")
+    if args.per_cell < 1:
+        problems.append(f"--per-cell must be >= 1, got {args.per_cell}")
     problems += argument_problems(args.checkpoints, args.threads,
                                   0.0 if problems else max(guidances))
     if problems:
@@ -172,7 +195,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     executions = {"greedy": Execution(decode="greedy"), "sample": Execution(decode="sample"),
                   "shield": Execution(decode="sample", shield="pibt")}
-    sets = validation_sets(large_maps=args.large_maps)
+    sets = validation_sets(draw_seed(args.draw), args.per_cell, large_maps=args.large_maps)
+    if args.draw or args.per_cell != PER_CELL:
+        print(f"validation draw {args.draw} (seed {draw_seed(args.draw)}), "
+              f"{args.per_cell} instances per cell")
     # Columns: agents / density of each cell, in order.
     print(f"{'checkpoint':32s} {'execution':28s} "
           + " ".join(f"{s.num_agents}/{s.density:g}" if s.size == SIZE
