@@ -148,6 +148,7 @@ def test_unreachable_goal_is_reported_not_run() -> None:
         ({"time_limit": float("nan")}, "time_limit"),
         ({"time_limit": "1"}, "time_limit"),
         ({"seed": 1.5}, "seed"),
+        ({"swap": 1}, "swap"),
     ],
 )
 def test_bad_arguments_raise_value_error(kwargs: dict, name: str) -> None:
@@ -164,3 +165,21 @@ def test_bad_instance_raises_value_error() -> None:
         plan(_instance([".#."], [(0, 1)], [(0, 0)]), time_limit=1.0)
     with pytest.raises(ValueError, match="instance"):
         plan(_instance(["..."], [(0, 0), (0, 0)], [(0, 1), (0, 2)]), time_limit=1.0)
+
+
+@pytest.mark.parametrize("system", ["priority", "soft"])
+def test_swap_planner_is_registered_and_passes_head_on_agents(system: str) -> None:
+    import cramp
+    from cramp.evaluation.config import STEPWISE_PLANNERS
+    from cramp.evaluation.tables import row_kind
+
+    assert "pibt_swap" in STEPWISE_PLANNERS and row_kind("pibt_swap") == "no learning"
+    # A corridor with one side pocket: plain PIBT never lets the two pass, swap does.
+    instance = _instance(["###.###", "......."], [(1, 0), (1, 6)], [(1, 6), (1, 0)])
+    plain = cramp.solve(instance, planner="pibt", collision_system=system, max_steps=64)
+    swapped = cramp.solve(instance, planner="pibt_swap", collision_system=system, max_steps=64)
+    also = cramp.solve(instance, planner="pibt", swap=True, collision_system=system,
+                       max_steps=64)
+    assert not plain.success and swapped.success and also.success
+    assert validate(instance, swapped.paths).ok
+    assert swapped.info["collisions_agent"] == 0

@@ -31,7 +31,7 @@ def test_planning_is_the_registry() -> None:
 
 def test_kinds_of_the_built_in_planners() -> None:
     assert registry.planners("centralised") == ("odrmstar", "lacam")
-    assert registry.planners("stepwise") == ("pibt",)
+    assert registry.planners("stepwise") == ("pibt", "pibt_swap")
     assert set(planning.available_planners()) >= {"odrmstar", "lacam", "pibt", "policy"}
     with pytest.raises(ValueError, match="kind"):
         registry.planners("bogus")

@@ -70,11 +70,12 @@ def _random_preferences(rng: np.random.Generator, num_envs: int, num_agents: int
     return rng.permuted(base, axis=2)
 
 
-def _run(system, obstacles, heights, widths, starts, goals, steps, seed, *, greedy=False):
+def _run(system, obstacles, heights, widths, starts, goals, steps, seed, *, greedy=False,
+         swap=False):
     """Shield (check off, so the kernel's own output is tested) + env rule for ``steps`` steps;
     returns the trajectory. Asserts every step executes without a single failed move."""
     code = collision_system_code(system)
-    shield = PIBTShield(obstacles, heights, widths, system, check=False)
+    shield = PIBTShield(obstacles, heights, widths, system, check=False, swap=swap)
     shield.reset(starts, goals)
     rng = np.random.default_rng(seed)
     positions = starts
@@ -138,10 +139,14 @@ def test_greedy_preferences_on_pico_sized_maps(system: str) -> None:
     seed=st.integers(0, 2**31 - 1),
     system=st.sampled_from(SYSTEMS),
     num_envs=st.integers(1, 6),
+    swap=st.booleans(),
+    greedy=st.booleans(),
 )
-def test_property_zero_collisions_and_pibt_step_is_conflict_free(seed, system, num_envs):
+def test_property_zero_collisions_and_pibt_step_is_conflict_free(seed, system, num_envs, swap,
+                                                                 greedy):
     obstacles, heights, widths, starts, goals = _batch(num_envs, seed, max_size=7, max_agents=30)
-    trajectory = _run(system, obstacles, heights, widths, starts, goals, steps=12, seed=seed)
+    trajectory = _run(system, obstacles, heights, widths, starts, goals, steps=12, seed=seed,
+                      swap=swap, greedy=greedy)
     # Each env's executed path has no vertex or swap conflict (following, rotations allowed).
     for b in range(num_envs):
         grid = obstacles[b, : heights[b], : widths[b]]
@@ -418,3 +423,36 @@ def test_preferences_from_scores_descending_stable() -> None:
     )
     with pytest.raises(ValueError, match="scores"):
         preferences_from_scores(np.zeros((2, 3, 4)))
+
+
+@pytest.mark.parametrize("system", SYSTEMS)
+def test_swap_passes_head_on_agents_through_a_pocket(system: str) -> None:
+    # Two agents must exchange the ends of a corridor with one side pocket. Plain PIBT pushes
+    # the lower-priority agent back and forth forever; with the swap technique one backs into
+    # the pocket's junction with the other following, and they pass.
+    grid = _grid(["###.###", "......."])[None]
+    sizes = np.array([2]), np.array([7])
+    starts = np.array([[[1, 0], [1, 6]]])
+    goals = np.array([[[1, 6], [1, 0]]])
+    solved = {}
+    for swap in (False, True):
+        trajectory = _run(system, grid, *sizes, starts, goals, steps=64, seed=0, greedy=True,
+                          swap=swap)
+        at_goal = np.all(trajectory == goals[None], axis=(2, 3))
+        solved[swap] = bool(at_goal.any())
+    assert solved == {False: False, True: True}
+
+
+@pytest.mark.parametrize("system", SYSTEMS)
+@pytest.mark.parametrize("seed", range(3))
+def test_swap_never_collides_on_crowded_maps(system: str, seed: int) -> None:
+    obstacles, heights, widths, starts, goals = _batch(16, seed, max_agents=40)
+    _run(system, obstacles, heights, widths, starts, goals, steps=25, seed=seed, greedy=True,
+         swap=True)
+    _run(system, obstacles, heights, widths, starts, goals, steps=25, seed=seed, swap=True)
+
+
+def test_swap_must_be_a_bool() -> None:
+    grid = _grid(["..."])[None]
+    with pytest.raises(ValueError, match="swap"):
+        PIBTShield(grid, np.array([1]), np.array([3]), "soft", swap="yes")

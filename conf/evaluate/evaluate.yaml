@@ -2,7 +2,7 @@
 # Every key can be overridden on the command line, Hydra style: suite=large limit=5
 # planner=[lacam,greedy] render=2 out=eval/quick
 suite: table1            # table1 | large | ablation | movingai | random | pogema_random
-planner: policy          # one of policy, lacam, odrmstar, pibt, stay, random, greedy, or a list
+planner: policy          # one of policy, lacam, odrmstar, pibt, pibt_swap, stay, random, greedy, or a list
 checkpoint: null         # planner=policy: a checkpoint file or a run folder (its latest.pt);
                          # null: the policy shipped in the package (cramp-default.pt)
 limit: null              # the first N instances of every set (quick look)
@@ -16,7 +16,7 @@ seed: 0                  # the random baseline's seed; policy's sampling, pibt's
 decode: sample           # planner=policy: sample (softmax(logits/temperature)) | greedy (argmax)
 temperature: 1.0         # decode=sample only; > 0
 mask: valid              # planner=policy: valid (PRIMAL's mask) | walls (obstacles only) | none
-shield: none             # planner=policy: none (the pure policy) | pibt (CS-PIBT shield)
+shield: none             # planner=policy: none (the pure policy) | pibt (CS-PIBT shield) | pibt_swap (with PIBT's swap)
 guidance: 0.0            # planner=policy: >= 0; ranks moves toward the goal first by this much (0: the policy alone)
 progress: true           # tqdm bars and one line per set
 out: eval/${suite}/${now:%Y-%m-%d_%H-%M-%S}

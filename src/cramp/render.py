@@ -8,7 +8,7 @@ Keys (Hydra-style ``key=value`` overrides; lists as ``[a,b]``):
 * ``planner=lacam`` or ``planner=[lacam,greedy]`` (up to four panels): ``lacam``,
   ``odrmstar``, ``pibt`` (no learning), ``policy`` (``checkpoint=``, default the shipped
   policy; how it acts: ``decode=greedy|sample``, ``temperature=1.0``,
-  ``mask=valid|walls|none``, ``shield=none|pibt``, ``guidance=0``, seeded by ``seed``), or
+  ``mask=valid|walls|none``, ``shield=none|pibt|pibt_swap``, ``guidance=0``, seeded by ``seed``), or
   the baselines ``stay``, ``random``, ``greedy``;
 * ``max_steps`` (default: the PRIMAL cap for the map size), ``collision_system=priority``,
   ``time_limit=10``, ``cell=24`` (pixels per cell), ``out=render`` (writes ``<out>.gif`` and

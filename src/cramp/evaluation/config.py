@@ -40,7 +40,7 @@ PLANNERS = ("policy", *SEARCH_PLANNERS, *BASELINE_POLICIES)
 # command line is refused before torch loads, and held equal to it by a test).
 DECODES = ("greedy", "sample")
 MASKS = ("valid", "walls", "none")
-SHIELDS = ("none", "pibt")
+SHIELDS = ("none", "pibt", "pibt_swap")
 # The suites of cramp.evaluation.protocol.SUITES (repeated so that a bad command line is refused
 # before numpy-heavy modules load; held equal by a test) and the env's collision rules.
 SUITES = ("table1", "large", "ablation", "movingai", "random", "pogema_random")

@@ -125,6 +125,7 @@ def run_policy(
     device: str | torch.device = "cpu",
     progress: Callable[[int], None] | None = None,
     shield: bool = False,
+    swap: bool = False,
 ) -> list[dict[str, Any]]:
     """Play ``policy`` on every instance at once (one env per instance) for at most
     ``max_steps`` steps under ``collision_system``; return one dict per instance.
@@ -135,8 +136,9 @@ def run_policy(
     training also runs, so both count the same way: a TensorDict-module policy is run only on
     the envs still in their first episode, a plain callable on the whole batch every step
     (``int64[B, A]``; finished envs' actions are ignored). With ``shield`` the actions go
-    through the CS-PIBT shield first. ``progress`` is called with 1 after
-    every joint step (and with the remainder up to ``max_steps`` when all ended early).
+    through the CS-PIBT shield first (with PIBT's swap technique when ``swap``). ``progress``
+    is called with 1 after every joint step (and with the remainder up to ``max_steps`` when
+    all ended early).
     """
     instances = list(instances)
     if not instances:
@@ -154,7 +156,8 @@ def run_policy(
         if progress is not None:
             progress(1)
 
-    episodes = run_episodes(env, policy, int(max_steps), shield=shield, on_step=on_step)
+    episodes = run_episodes(env, policy, int(max_steps), shield=shield, swap=swap,
+                            on_step=on_step)
     if progress is not None and steps_run < max_steps:
         progress(int(max_steps) - steps_run)
     per_instance_s = (time.perf_counter() - began) / len(instances)
@@ -196,6 +199,7 @@ def run_policy_on_set(
             device=device,
             progress=progress,
             shield=execution is not None and execution.shielded,
+            swap=execution is not None and execution.swap,
         )
     return [
         make_record(instance_set, index, provider.name, result)

@@ -50,12 +50,18 @@ def _check_seed(seed: Any) -> None:
         raise ValueError(f"argument 'seed' must be an integer, got {seed!r}")
 
 
+def _check_swap(swap: Any) -> None:
+    if not isinstance(swap, (bool, np.bool_)):
+        raise ValueError(f"argument 'swap' must be True or False, got {swap!r}")
+
+
 def check_options(options: dict[str, Any]) -> None:
     """The registry's option check for ``planner="pibt"``: ``ValueError`` naming the argument
     (the same checks `plan` makes)."""
     _check_collision_system(options.get("collision_system", "priority"))
     _check_max_steps(options.get("max_steps", 256))
     _check_seed(options.get("seed", 0))
+    _check_swap(options.get("swap", False))
 
 _compiled = False
 
@@ -106,6 +112,7 @@ def plan(
     collision_system: str = "priority",
     max_steps: int = 256,
     seed: int = 0,
+    swap: bool = False,
 ) -> tuple[np.ndarray, dict]:
     """Run PIBT with BFS preferences on ``instance`` for at most ``max_steps`` env steps.
 
@@ -142,6 +149,7 @@ def plan(
             f"argument 'time_limit' must be a positive number of seconds, got {time_limit!r}"
         )
     _check_seed(seed)
+    _check_swap(swap)
     missing = [name for name in ("grid", "starts", "goals") if not hasattr(instance, name)]
     if missing:
         raise ValueError(f"argument 'instance' lacks {', '.join(missing)}")
@@ -182,7 +190,8 @@ def plan(
     obstacles = np.ascontiguousarray(grid)[None]
     heights = np.array([height], dtype=np.int64)
     widths = np.array([width], dtype=np.int64)
-    shield = PIBTShield(obstacles, heights, widths, collision_system, seed=int(seed))
+    shield = PIBTShield(obstacles, heights, widths, collision_system, seed=int(seed),
+                        swap=bool(swap))
     positions = starts[None].copy()
     goals_b = goals[None]
     shield.reset(positions, goals_b)

@@ -275,8 +275,18 @@ register_planner(
 register_planner(
     "pibt",
     "cramp.experts.pibt_planner:plan",
-    options=("collision_system", "max_steps", "seed"),
-    defaults={"collision_system": "priority", "max_steps": 256, "seed": 0},
+    options=("collision_system", "max_steps", "seed", "swap"),
+    defaults={"collision_system": "priority", "max_steps": 256, "seed": 0, "swap": False},
+    check="cramp.experts.pibt_planner:check_options",
+    kind="stepwise",
+)
+# The same with PIBT's swap technique (Okumura, IJCAI 2023): its own name, so that evaluation
+# tables show it as a row of its own beside plain PIBT.
+register_planner(
+    "pibt_swap",
+    "cramp.experts.pibt_planner:plan",
+    options=("collision_system", "max_steps", "seed", "swap"),
+    defaults={"collision_system": "priority", "max_steps": 256, "seed": 0, "swap": True},
     check="cramp.experts.pibt_planner:check_options",
     kind="stepwise",
 )

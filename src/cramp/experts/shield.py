@@ -57,6 +57,7 @@ from cramp.envs.rules import (
     raise_position_error,
     resolve_moves,
 )
+from cramp.experts.lacam_graph import neighbor_table
 from cramp.experts.pibt import EMPTY, Graph, Scratch, make_scratch, pibt_step, seed_rng
 
 __all__ = ["PIBTShield", "bfs_preferences", "preferences_from_scores"]
@@ -67,13 +68,13 @@ _ERR_NONE = 0
 _ERR_PREFERENCE = 10
 _ERR_NO_CELL = 11
 
-# The kernel's graph: placeholders, since only PIBT's own ordering and the swap technique read
-# it (both off here).
-_NO_GRAPH = Graph(
-    np.full((1, 4), EMPTY, dtype=np.int32),
-    np.zeros(1, dtype=np.int32),
-    np.full(1, EMPTY, dtype=np.int32),
+# The kernel's graphs without the swap technique: placeholders, since only PIBT's own ordering
+# and the swap technique read them (PIBT's ordering is always off here).
+_NO_GRAPHS = (
+    np.full((1, 1, 4), EMPTY, dtype=np.int32),
     np.zeros((1, 1), dtype=np.int32),
+    np.full((1, 1), EMPTY, dtype=np.int32),
+    np.zeros((1, 1, 1), dtype=np.int32),
 )
 
 
@@ -145,13 +146,19 @@ def _shield_kernel(
     actions,
     current,
     next_cells,
-    graph,
+    neighbors,
+    degree,
+    goal_cells,
+    distance,
+    swap,
     scratch,
     rng,
     error,
 ):
     """One CS-PIBT step for every active env: priorities, candidates, PIBT, execution pass.
 
+    With ``swap``, env b's graph (``neighbors[b]``, ``degree[b]``, ``goal_cells[b]``,
+    ``distance[b]``) feeds PIBT's swap technique; without it they are placeholders.
     All inputs are validated before any state changes, so an error leaves the shield as it was.
     """
     num_envs, num_agents = actions.shape
@@ -206,8 +213,10 @@ def _shield_kernel(
                 candidates[i, count] = r * grid_width + c
                 count += 1
             scratch.candidate_count[i] = count
-        # Caller-given candidates (preset) and no swap technique: PIBT reads no goal distances.
-        planned = pibt_step(order, current, next_cells, graph, scratch, rng, False, True)
+        # Caller-given candidates (preset): PIBT reads the graph only for the swap technique.
+        e = b if swap else 0
+        graph = Graph(neighbors[e], degree[e], goal_cells[e], distance[e])
+        planned = pibt_step(order, current, next_cells, graph, scratch, rng, swap, True)
         # Every reservation PIBT leaves is some agent's next cell: this clears the table.
         for i in range(num_agents):
             if next_cells[i] != EMPTY:
@@ -290,6 +299,13 @@ class PIBTShield:
             between preferences are the caller's business (`bfs_preferences`).
         check: re-run the actions through `cramp.envs.rules.resolve_moves` and turn any failed
             move into a stay (a safety net; `repairs` counts such moves and stays 0).
+        swap: turn on PIBT's swap technique (Okumura, "Improving LaCAM for Scalable Eventually
+            Optimal Multi-Agent Pathfinding", IJCAI 2023; the same code LaCAM's configuration
+            generator runs). Two agents meeting head-on in a corridor, where plain PIBT pushes
+            one back and forth, back out together to a cell where they can pass. The agent that
+            backs away does so against its preference order (reversed), so the executed action
+            is no longer the policy's top choice there. Off by default (CS-PIBT as published).
+            Costs the goal distances as int32 ``[B, A, H * W]`` once more.
 
     Use: `reset` at the start of an episode (it computes the agents' goal distance maps, kept
     in `distances`, and the starting priorities), then `step` once per env step. Memory:
@@ -305,6 +321,7 @@ class PIBTShield:
         seed: int = 0,
         *,
         check: bool = True,
+        swap: bool = False,
     ) -> None:
         grid = np.asarray(obstacles)
         if grid.ndim != 3 or grid.dtype != np.bool_:
@@ -335,6 +352,10 @@ class PIBTShield:
         self._heights: np.ndarray = sizes[0]
         self._widths: np.ndarray = sizes[1]
         self._check: bool = bool(check)
+        if not isinstance(swap, (bool, np.bool_)):
+            raise ValueError(f"swap must be True or False, got {swap!r}")
+        self.swap: bool = bool(swap)
+        """PIBT's swap technique is on (`PIBTShield` docstring)."""
         self.repairs: int = 0
         """Moves the ``check`` pass had to turn into stays since construction (0 unless bug)."""
         rows = np.arange(height)[None, :, None] < self._heights[:, None, None]
@@ -392,6 +413,22 @@ class PIBTShield:
         self._next_cells: np.ndarray = np.empty(num_agents, dtype=np.int32)
         self._scratch: Scratch = make_scratch(num_agents, height * width)
         self._ready[:] = False
+        if self.swap:
+            # Per env: free 4-neighbours of every buffer cell (flat row * W + col, the env's map
+            # only), the agents' goal cells and their goal distances (unreachable: V, more than
+            # any distance), as `pibt_step`'s `Graph` wants them.
+            cells = height * width
+            neighbors = np.full((num_envs, cells, 4), EMPTY, dtype=np.int32)
+            degree = np.zeros((num_envs, cells), dtype=np.int32)
+            for b in range(num_envs):
+                grid = np.ones((height, width), dtype=np.bool_)
+                h, w = int(self._heights[b]), int(self._widths[b])
+                grid[:h, :w] = self._obstacles[b, :h, :w]
+                neighbors[b], degree[b] = neighbor_table(grid)
+            self._graphs: tuple[np.ndarray, ...] = (
+                neighbors, degree, np.full((num_envs, num_agents), EMPTY, dtype=np.int32),
+                np.full((num_envs, num_agents, cells), cells, dtype=np.int32),
+            )
 
     def reset(
         self, positions: np.ndarray, goals: np.ndarray, envs: np.ndarray | None = None
@@ -450,6 +487,10 @@ class PIBTShield:
                 self._distance_maps[b, :, :height, :width] = maps
                 self._goals[b] = goals[b]
                 self._maps_ready[b] = True
+                if self.swap:
+                    full = self._distance_maps[b].reshape(num_agents, -1)
+                    self._graphs[3][b] = np.where(full < 0, full.shape[1], full)
+                    self._graphs[2][b] = goals[b, :, 0] * self._obstacles.shape[2] + goals[b, :, 1]
             start = self._distance_maps[b, agents, positions[b, :, 0], positions[b, :, 1]]
             cut_off = np.flatnonzero(start == UNREACHABLE)
             if cut_off.size:
@@ -499,6 +540,7 @@ class PIBTShield:
             raise ValueError(f"preferences must hold integer actions, got dtype {prefs.dtype}")
         prefs = np.ascontiguousarray(prefs, dtype=np.int64)
         self._error[:] = _ERR_NONE
+        neighbors, degree, goal_cells, distance = self._graphs if self.swap else _NO_GRAPHS
         _shield_kernel(
             positions,
             goals,
@@ -514,7 +556,11 @@ class PIBTShield:
             self._actions,
             self._current,
             self._next_cells,
-            _NO_GRAPH,
+            neighbors,
+            degree,
+            goal_cells,
+            distance,
+            self.swap,
             self._scratch,
             self._rng,
             self._error,

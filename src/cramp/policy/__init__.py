@@ -12,7 +12,7 @@ never ``cramp.training``::
     env = episode_env(instances, stored.env, "priority", 256,
                       transform=policy_transforms(stored.model, 8))
     results = run_episodes(env, acting_policy(modules, execution, stored.env.fov), 256,
-                           shield=execution.shielded)
+                           shield=execution.shielded, swap=execution.swap)
 
 Modules: `checkpoint` (the file format's read side), `stored` (the env rules and model sizes a
 file stores), `loading` (resolving and loading files), `pretrained` (the shipped default),

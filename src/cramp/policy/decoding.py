@@ -11,7 +11,9 @@ choice of the user, not of the weights (CS-PIBT, Veerapaneni et al., ICAPS 2024)
   into obstacles or off the map, read from the agent's own observation (channel 3 at the four
   cells next to it); ``"none"`` scores all five.
 - ``shield``: ``"none"`` executes the decoded action as is; ``"pibt"`` hands the whole ranking
-  to the CS-PIBT shield (:mod:`cramp.experts.shield`), which returns collision-free moves.
+  to the CS-PIBT shield (:mod:`cramp.experts.shield`), which returns collision-free moves;
+  ``"pibt_swap"`` is the same shield with PIBT's swap technique (Okumura, IJCAI 2023): two
+  agents meeting head-on in a corridor back out together instead of pushing each other.
 - ``guidance``: 0 ranks by the policy alone. ``g > 0`` adds ``g`` to the score of each move
   that shortens the agent's BFS distance to its goal, ``-g`` to each other move and 0 to
   staying, read from the agent's own cost-to-go channels (``env.heuristic_channels``, at the
@@ -54,7 +56,7 @@ __all__ = [
 
 DECODES = ("greedy", "sample")
 MASKS = ("valid", "walls", "none")
-SHIELDS = ("none", "pibt")
+SHIELDS = ("none", "pibt", "pibt_swap")
 
 ACTION_ORDER = keys.agent_key("action_order")
 """int64 ``[*B, A, 5]``: each agent's actions, most preferred first."""
@@ -114,6 +116,11 @@ class Execution:
     def shielded(self) -> bool:
         """True when a collision shield changes the decoded actions (not the pure policy)."""
         return self.shield != "none"
+
+    @property
+    def swap(self) -> bool:
+        """True when the shield uses PIBT's swap technique (``shield="pibt_swap"``)."""
+        return self.shield == "pibt_swap"
 
     def label(self) -> str:
         """A short name such as ``greedy/valid`` or ``sample(T=0.5)/walls+pibt``."""

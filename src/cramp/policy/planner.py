@@ -120,7 +120,7 @@ def solve_with_policy(
         with torch.random.fork_rng(devices=[]):
             result = run_episodes(
                 env, acting_policy(modules, execution, stored.env.fov), max_steps,
-                shield=execution.shielded,
+                shield=execution.shielded, swap=execution.swap,
             )
         env.close()
     steps = int(result.steps[0])

@@ -155,15 +155,16 @@ def episode_env(
     return env
 
 
-def shield_for(env: EnvBase) -> PIBTShield:
+def shield_for(env: EnvBase, swap: bool = False) -> PIBTShield:
     """A CS-PIBT shield over the maps of ``env`` (a `cramp.envs.CrampEnv`, possibly wrapped in
-    transforms), under the env's own collision system. The env must have been reset (its maps
-    are loaded then). The shield is deterministic: it draws no random numbers."""
+    transforms), under the env's own collision system, with PIBT's swap technique when
+    ``swap``. The env must have been reset (its maps are loaded then). The shield is
+    deterministic: it draws no random numbers."""
     base = env.base_env if isinstance(env, TransformedEnv) else env
     world = base.world
     return PIBTShield(
         world.obstacles, world.heights, world.widths,
-        collision_system=world.config.collision_system,
+        collision_system=world.config.collision_system, swap=swap,
     )
 
 
@@ -191,11 +192,12 @@ def run_episodes(
     max_steps: int,
     *,
     shield: bool = False,
+    swap: bool = False,
     on_step: Callable[[], None] | None = None,
 ) -> EpisodeResults:
     """Run ``policy`` until every env finished its first episode or ``max_steps`` steps
-    passed; with ``shield`` the CS-PIBT shield (`shield_for`) makes each joint action
-    collision-free first;
+    passed; with ``shield`` the CS-PIBT shield (`shield_for`, with PIBT's swap technique when
+    ``swap``) makes each joint action collision-free first;
     ``on_step`` is called after every joint step. Exploration is ``DETERMINISTIC``: a policy
     samples only if its decoding does (:class:`cramp.policy.decoding.ActionDecoder`).
 
@@ -204,7 +206,7 @@ def run_episodes(
     policy = fast_policy(policy)
     num_envs = env.batch_size[0]
     td = env.reset()
-    guard = shield_for(env) if shield else None
+    guard = shield_for(env, swap=swap) if shield else None
     start = td.get(POSITION).cpu().numpy()
     num_agents = start.shape[1]
     finished = np.zeros(num_envs, dtype=bool)
