@@ -141,3 +141,12 @@ def test_further_draws_are_independent_of_the_standard_set(monkeypatch, capsys):
     assert V.main(["shipped", "--draw", "-1", "--per-cell", "0"]) == 2
     err = capsys.readouterr().err
     assert "--draw" in err and "--per-cell" in err
+
+
+def test_shields_multiply_the_shielded_rows_only(monkeypatch):
+    played = []
+    row = V.ValidationRow("shipped", "x", (1,), 1, 0.0)
+    monkeypatch.setattr(V, "validate_checkpoint", lambda *a, **k: played.append(a) or row)
+    assert V.main(["shipped", "--execution", "sample", "--execution", "shield",
+                   "--shield", "pibt", "--shield", "pibt_swap"]) == 0
+    assert [e.shield for _, e, _ in played] == ["none", "pibt", "pibt_swap"]

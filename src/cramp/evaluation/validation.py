@@ -173,6 +173,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--temperature", type=float, action="append",
                         help="sampling temperature(s) of the sampled executions (repeatable; "
                              "default 1)")
+    parser.add_argument("--shield", action="append", choices=("pibt", "pibt_swap"),
+                        help="shield(s) of --execution shield (repeatable; default: pibt)")
     parser.add_argument("--guidance", type=float, action="append",
                         help="cost-to-go guidance of the ranking (Execution.guidance; "
                              "repeatable; default 0: the policy alone)")
@@ -205,12 +207,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                      else f"{s.size}:{s.num_agents}/{s.density:g}" for s in sets))
     for name in args.checkpoints:
         for kind in args.execution or ["sample"]:
-            variants = [(mask, t, g) for mask in args.mask or ["valid"]
+            shields = (args.shield or ["pibt"]) if kind == "shield" else ["none"]
+            variants = [(mask, t, g, shield) for mask in args.mask or ["valid"]
                         for t in (temperatures if kind != "greedy" else [1.0])
-                        for g in guidances]
-            for mask, t, g in variants:
+                        for g in guidances for shield in shields]
+            for mask, t, g, shield in variants:
                 execution = dataclasses.replace(executions[kind], mask=mask, temperature=t,
-                                                guidance=g)
+                                                guidance=g, shield=shield)
                 row = validate_checkpoint(None if name == "shipped" else name, execution, sets)
                 print(row.line(), flush=True)
     return 0

@@ -122,7 +122,8 @@ def plan(
     ``collision_system`` (``"priority"`` or ``"soft"``). Stops when every agent stands on its
     goal at the same step (``success``), after ``max_steps`` steps, or when ``time_limit``
     seconds (checked after every step; numba's one-off compilation happens before the clock
-    starts) run out.
+    starts) run out. ``swap`` turns on PIBT's swap technique (`PIBTShield` ``swap``; the
+    registered ``planner="pibt_swap"`` is this with ``swap=True``).
 
     Returns ``(paths, info)``: ``paths`` int64 ``[T+1, A, 2]`` of the executed positions
     (``paths[0]`` = starts; always returned, also on failure) and ``info`` with ``success``,
