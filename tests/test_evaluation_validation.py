@@ -150,3 +150,4 @@ def test_shields_multiply_the_shielded_rows_only(monkeypatch):
     assert V.main(["shipped", "--execution", "sample", "--execution", "shield",
                    "--shield", "pibt", "--shield", "pibt_swap"]) == 0
     assert [e.shield for _, e, _ in played] == ["none", "pibt", "pibt_swap"]
+    assert V.main(["shipped", "--shield", "pibt_swap"]) == 2

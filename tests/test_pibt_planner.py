@@ -181,5 +181,7 @@ def test_swap_planner_is_registered_and_passes_head_on_agents(system: str) -> No
     also = cramp.solve(instance, planner="pibt", swap=True, collision_system=system,
                        max_steps=64)
     assert not plain.success and swapped.success and also.success
+    with pytest.raises(ValueError, match="swap"):
+        cramp.solve(instance, planner="pibt_swap", swap=False)
     assert validate(instance, swapped.paths).ok
     assert swapped.info["collisions_agent"] == 0

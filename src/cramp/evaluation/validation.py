@@ -184,6 +184,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     problems = [problem for g in guidances for problem in Execution(guidance=g).problems()]
     problems += [problem for t in temperatures
                  for problem in Execution(temperature=t).problems()]
+    if args.shield and "shield" not in (args.execution or []):
+        problems.append("--shield applies to --execution shield only: add --execution shield")
     if args.draw < 0:
         problems.append(f"--draw must be >= 0, got {args.draw}")
     if args.per_cell < 1:

@@ -14,7 +14,8 @@ hand it:
   preferred cell (``Scratch.preferred``; space utilisation optimisation, Okumura, "Engineering
   LaCAM*", AAMAS 2024) and turns on the swap technique ("Improving LaCAM", IJCAI 2023).
 * The CS-PIBT collision shield (`cramp.experts.shield`) writes every agent's candidate cells
-  itself, in the order of a policy's or BFS action preferences (``preset``), without swap.
+  itself, in the order of a policy's or BFS action preferences (``preset``), with the swap
+  technique only when asked (``PIBTShield(swap=True)``).
 
 Cells are flat indices ``row * width + col``. The kernel reads the instance through a `Graph`
 and works in a `Scratch` from `make_scratch`, both allocated by the caller, so one step

@@ -136,7 +136,7 @@ def plan(
 
     Raises ``ValueError`` naming the argument: ``collision_system`` not ``"priority"`` /
     ``"soft"``, ``max_steps`` not an integer >= 1, ``time_limit`` not a positive number,
-    ``seed`` not an integer, a malformed ``instance``.
+    ``seed`` not an integer, ``swap`` not a bool, a malformed ``instance``.
     """
     _check_collision_system(collision_system)
     _check_max_steps(max_steps)

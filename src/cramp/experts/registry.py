@@ -285,7 +285,7 @@ register_planner(
 register_planner(
     "pibt_swap",
     "cramp.experts.pibt_planner:plan",
-    options=("collision_system", "max_steps", "seed", "swap"),
+    options=("collision_system", "max_steps", "seed"),
     defaults={"collision_system": "priority", "max_steps": 256, "seed": 0, "swap": True},
     check="cramp.experts.pibt_planner:check_options",
     kind="stepwise",

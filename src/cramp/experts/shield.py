@@ -294,9 +294,9 @@ class PIBTShield:
         heights, widths: int64 ``[B]``, each env's map size (1..H, 1..W).
         collision_system: ``"priority"`` or ``"soft"`` (`cramp.envs.rules`): the rule under
             which the env executes the returned actions.
-        seed: seed of the PIBT kernel's generator. With caller-given candidates and no swap
-            technique the kernel draws no random numbers, so the shield is deterministic: ties
-            between preferences are the caller's business (`bfs_preferences`).
+        seed: seed of the PIBT kernel's generator. With caller-given candidates the kernel
+            draws no random numbers (with or without swap), so the shield is deterministic:
+            ties between preferences are the caller's business (`bfs_preferences`).
         check: re-run the actions through `cramp.envs.rules.resolve_moves` and turn any failed
             move into a stay (a safety net; `repairs` counts such moves and stays 0).
         swap: turn on PIBT's swap technique (Okumura, "Improving LaCAM for Scalable Eventually
@@ -365,6 +365,18 @@ class PIBTShield:
         self._error: np.ndarray = np.zeros(4, dtype=np.int64)
         self._ready: np.ndarray = np.zeros(num_envs, dtype=np.bool_)
         self._num_agents: int | None = None
+        self._graphs: tuple[np.ndarray, ...] = _NO_GRAPHS
+        if self.swap:
+            # Per env, once: the free 4-neighbours of every buffer cell (flat row * W + col, the
+            # env's own map only; the padding beyond it is an obstacle).
+            neighbors = np.full((num_envs, height * width, 4), EMPTY, dtype=np.int32)
+            degree = np.zeros((num_envs, height * width), dtype=np.int32)
+            for b in range(num_envs):
+                own = np.ones((height, width), dtype=np.bool_)
+                h, w = int(self._heights[b]), int(self._widths[b])
+                own[:h, :w] = grid[b, :h, :w]
+                neighbors[b], degree[b] = neighbor_table(own)
+            self._graphs = (neighbors, degree, *_NO_GRAPHS[2:])
         self._allocate(0)
 
     @property
@@ -414,19 +426,11 @@ class PIBTShield:
         self._scratch: Scratch = make_scratch(num_agents, height * width)
         self._ready[:] = False
         if self.swap:
-            # Per env: free 4-neighbours of every buffer cell (flat row * W + col, the env's map
-            # only), the agents' goal cells and their goal distances (unreachable: V, more than
-            # any distance), as `pibt_step`'s `Graph` wants them.
+            # The agents' goal cells and goal distances (unreachable: V, more than any
+            # distance) beside the maps' neighbour tables, as `pibt_step`'s `Graph` wants them.
             cells = height * width
-            neighbors = np.full((num_envs, cells, 4), EMPTY, dtype=np.int32)
-            degree = np.zeros((num_envs, cells), dtype=np.int32)
-            for b in range(num_envs):
-                grid = np.ones((height, width), dtype=np.bool_)
-                h, w = int(self._heights[b]), int(self._widths[b])
-                grid[:h, :w] = self._obstacles[b, :h, :w]
-                neighbors[b], degree[b] = neighbor_table(grid)
-            self._graphs: tuple[np.ndarray, ...] = (
-                neighbors, degree, np.full((num_envs, num_agents), EMPTY, dtype=np.int32),
+            self._graphs = (
+                *self._graphs[:2], np.full((num_envs, num_agents), EMPTY, dtype=np.int32),
                 np.full((num_envs, num_agents, cells), cells, dtype=np.int32),
             )
 

@@ -172,7 +172,7 @@ def _shielded(shield: PIBTShield, td: TensorDictBase, live: np.ndarray, first: b
     """Replace ``td``'s actions by the shield's for the live envs."""
     if ACTION_ORDER not in td.keys(include_nested=True):
         raise TypeError(
-            "shield='pibt' needs a policy that ranks all five actions "
+            "a shield ('pibt', 'pibt_swap') needs a policy that ranks all five actions "
             "(writes ('agents', 'action_order')): run the network through "
             "cramp.policy.acting_policy"
         )
