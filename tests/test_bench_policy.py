@@ -25,3 +25,10 @@ def test_policy_bench_runs_and_reports(tmp_path, capsys) -> None:
         assert 1 <= row["steps"] <= 6
     printed = capsys.readouterr().out
     assert "| 4 |" in printed and "max / min" in printed
+
+
+def test_shield_bench_times_the_swap_shield_too(capsys) -> None:
+    assert bench_main.main(["shield", "--agents", "4", "--steps", "4", "--size", "10",
+                            "--swap"]) == 0
+    printed = capsys.readouterr().out
+    assert "swap shield step (ms)" in printed and printed.count("| 4 |") == 1
