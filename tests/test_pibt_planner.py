@@ -8,6 +8,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+import cramp
+from cramp.evaluation.config import STEPWISE_PLANNERS
+from cramp.evaluation.tables import row_kind
 from cramp.experts.pibt_planner import plan
 from cramp.experts.solution import path_metrics
 from cramp.experts.validation import validate
@@ -169,10 +172,6 @@ def test_bad_instance_raises_value_error() -> None:
 
 @pytest.mark.parametrize("system", ["priority", "soft"])
 def test_swap_planner_is_registered_and_passes_head_on_agents(system: str) -> None:
-    import cramp
-    from cramp.evaluation.config import STEPWISE_PLANNERS
-    from cramp.evaluation.tables import row_kind
-
     assert "pibt_swap" in STEPWISE_PLANNERS and row_kind("pibt_swap") == "no learning"
     # A corridor with one side pocket: plain PIBT never lets the two pass, swap does.
     instance = _instance(["###.###", "......."], [(1, 0), (1, 6)], [(1, 6), (1, 0)])
