@@ -16,9 +16,11 @@ from cramp.models import ModelConfig, build_policy
 from cramp.objectives import LossConfig
 from cramp.objectives.imitation import RANKING_TEMPERATURE, ImitationLoss, cost_to_go_ranking
 from cramp.objectives.loss import EXPERT_ACTION
+from cramp.policy import MASKS
 from cramp.training import pretrain as P
 from cramp.training import pretrain_dagger
 from cramp.training.config import ConfigError, TrainEnvConfig, build_config
+from cramp.training.pretrain_config import DAGGER_MASKS
 
 DELTAS = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))
 TINY8 = ModelConfig(conv_channels=(8, 16), goal_embedding=4, feature_dim=32, lstm_hidden=32,
@@ -166,3 +168,40 @@ def test_dagger_settings_are_validated():
         dagger_shield="yes").problems()
     text = "\n".join(problems)
     assert "dagger_decode" in text and "dagger_temperature" in text and "dagger_shield" in text
+
+
+def test_dagger_rounds_can_act_as_the_guided_swap_shield(monkeypatch):
+    modules = build_policy(TINY8, 3)
+    cfg = build_config({"model": dataclasses.asdict(TINY8), "env": {"heuristic_channels": True},
+                        "pretrain": {"dagger_decode": "sample", "dagger_shield": True,
+                                     "dagger_swap": True, "dagger_mask": "walls",
+                                     "dagger_guidance": 3.0}})
+    execution = P.dagger_actor(modules, cfg.pretrain, TINY8, 10, 5).module[-1].module.execution
+    assert (execution.shield, execution.mask, execution.guidance) == ("pibt_swap", "walls", 3.0)
+    # A mask or guidance alone also leaves the plain greedy module.
+    masked = dataclasses.replace(cfg.pretrain, dagger_decode="greedy", dagger_shield=False,
+                                 dagger_swap=False, dagger_guidance=0.0)
+    execution = P.dagger_actor(modules, masked, TINY8, 10, 5).module[-1].module.execution
+    assert (execution.decode, execution.mask, execution.shield) == ("greedy", "walls", "none")
+    # The round builds its shield with the swap technique.
+    swaps = []
+    original = pretrain_dagger.shield_for
+    monkeypatch.setattr(pretrain_dagger, "shield_for",
+                        lambda env, swap=False: swaps.append(swap) or original(env, swap=swap))
+    env_cfg = TrainEnvConfig(size=6, density=0.0, num_agents=3, max_steps=3,
+                             heuristic_channels=True)
+    actor = P.dagger_actor(modules, cfg.pretrain, TINY8, 10, 5)
+    P.collect_corrections(actor, env_cfg, TINY8, 2, seed=1, planner="lacam", time_limit=1.0,
+                          inflation=2.0, shield=True, swap=True)
+    assert swaps == [True]
+
+
+def test_dagger_execution_settings_are_validated():
+    assert DAGGER_MASKS == MASKS
+    problems = dataclasses.replace(
+        build_config({}).pretrain, dagger_mask="edges", dagger_guidance=-1.0,
+        dagger_swap=True).problems()
+    text = "\n".join(problems)
+    assert "dagger_mask" in text and "dagger_guidance" in text and "dagger_swap=true needs" in text
+    with pytest.raises(ConfigError, match="dagger_guidance"):
+        build_config({"pretrain": {"dagger_guidance": 2.0}})

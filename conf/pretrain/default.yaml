@@ -45,4 +45,7 @@ relabel_time_limit: 2.0       # seconds per relabelling plan
 dagger_decode: greedy         # greedy (argmax) | sample (softmax(logits / dagger_temperature))
 dagger_temperature: 1.0       # temperature (> 0) of dagger_decode=sample
 dagger_shield: false          # switch: act through the CS-PIBT shield in the DAgger rounds
+dagger_swap: false            # switch: the DAgger shield uses PIBT's swap technique (needs dagger_shield)
+dagger_mask: null             # null (the model's greedy mask: valid or none) | valid | walls | none
+dagger_guidance: 0.0          # >= 0: cost-to-go guidance of the DAgger ranking (Execution.guidance)
 dagger_first_component: 0     # mixture index (int >= 0) of the first DAgger round; round r plays (this + r) mod K

@@ -208,6 +208,11 @@ def config_problems(cfg: TrainConfig) -> list[str]:
         # fail at its first batch, minutes into a run.
         out.append(f"loss.imitation_ranking={share!r} needs env.heuristic_channels=true "
                    "(the target ranks actions by the cost-to-go channels)")
+    guidance = cfg.pretrain.dagger_guidance
+    if (is_number(guidance) and guidance > 0 and isinstance(cfg.env.heuristic_channels, bool)
+            and not cfg.env.heuristic_channels):
+        out.append(f"pretrain.dagger_guidance={guidance!r} needs env.heuristic_channels=true "
+                   "(guidance reads the agent's cost-to-go channels)")
     if cfg.optim.lr_schedule != "constant" and cfg.total_frames == 0:
         out.append(f"optim.lr_schedule={cfg.optim.lr_schedule!r} needs total_frames > 0")
     ev = cfg.eval

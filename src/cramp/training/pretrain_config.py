@@ -17,13 +17,16 @@ from typing import Any
 from cramp.training.config_convert import is_int, is_number
 from cramp.training.config_groups import EXPERT_PLANNERS, TrainEnvConfig
 
-__all__ = ["DAGGER_DECODES", "MIXTURE_REQUIRED", "MixtureComponent", "PretrainConfig"]
+__all__ = ["DAGGER_DECODES", "DAGGER_MASKS", "MIXTURE_REQUIRED", "MixtureComponent",
+           "PretrainConfig"]
 
 # The fields a pretraining mixture component must set (the rest default to the pretrain block).
 MIXTURE_REQUIRED = ("size", "density", "num_agents")
 
 
 DAGGER_DECODES = ("greedy", "sample")
+# cramp.policy.MASKS, repeated so the config is checked before torch loads (held equal by a test).
+DAGGER_MASKS = ("valid", "walls", "none")
 """``pretrain.dagger_decode``: the decodings of :class:`cramp.policy.Execution`."""
 
 
@@ -100,9 +103,10 @@ class PretrainConfig:
     becomes an expert episode from that state; such episodes are at most ``relabel_share`` of
     the batches.
 
-    ``dagger_decode`` (``greedy`` | ``sample`` at ``dagger_temperature``) and ``dagger_shield``
-    choose how the policy acts in the DAgger rounds (:class:`cramp.policy.Execution`, PRIMAL's
-    valid-action mask as the model's ``greedy_valid_only`` says): the states labelled are the
+    ``dagger_decode`` (``greedy`` | ``sample`` at ``dagger_temperature``), ``dagger_shield``
+    (with ``dagger_swap``: PIBT's swap technique), ``dagger_mask`` (null: PRIMAL's valid-action
+    mask as the model's ``greedy_valid_only`` says) and ``dagger_guidance`` choose how the policy
+    acts in the DAgger rounds (:class:`cramp.policy.Execution`): the states labelled are the
     ones the policy reaches the way it is executed, so train for the shipped execution.
     """
 
@@ -134,6 +138,9 @@ class PretrainConfig:
     dagger_decode: str = "greedy"
     dagger_temperature: float = 1.0
     dagger_shield: bool = False
+    dagger_mask: str | None = None
+    dagger_guidance: float = 0.0
+    dagger_swap: bool = False
     dagger_first_component: int = 0
 
     def problems(self) -> list[str]:
@@ -190,6 +197,17 @@ class PretrainConfig:
             out.append(f"dagger_temperature must be > 0, got {self.dagger_temperature!r}")
         if not isinstance(self.dagger_shield, bool):
             out.append(f"dagger_shield must be true or false, got {self.dagger_shield!r}")
+        if self.dagger_mask is not None and self.dagger_mask not in DAGGER_MASKS:
+            out.append(f"dagger_mask must be null or one of {list(DAGGER_MASKS)}, "
+                       f"got {self.dagger_mask!r}")
+        if not is_number(self.dagger_guidance) or not self.dagger_guidance >= 0 or \
+                self.dagger_guidance == float("inf"):
+            out.append(f"dagger_guidance must be a finite number >= 0, "
+                       f"got {self.dagger_guidance!r}")
+        if not isinstance(self.dagger_swap, bool):
+            out.append(f"dagger_swap must be true or false, got {self.dagger_swap!r}")
+        elif self.dagger_swap and self.dagger_shield is not True:
+            out.append("dagger_swap=true needs dagger_shield=true (it is a shield option)")
         return out
 
     def _mixture_structure_problems(self) -> list[str]:

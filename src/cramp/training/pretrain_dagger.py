@@ -116,11 +116,15 @@ def dagger_actor(modules: Any, pre: Any, model_cfg: ModelConfig, fov: int,
     ``dagger_shield`` (seeded per round) when the round must visit the states of the
     execution that will be shipped. A shielded round needs the whole ranking, so it always
     goes through :func:`cramp.policy.acting_policy`."""
-    if pre.dagger_decode == "greedy" and not pre.dagger_shield:
+    default_mask = "valid" if model_cfg.greedy_valid_only else "none"
+    mask = pre.dagger_mask or default_mask
+    if (pre.dagger_decode == "greedy" and not pre.dagger_shield and mask == default_mask
+            and not pre.dagger_guidance):
         return modules.greedy_policy
+    shield = ("pibt_swap" if pre.dagger_swap else "pibt") if pre.dagger_shield else "none"
     execution = Execution(decode=pre.dagger_decode, temperature=float(pre.dagger_temperature),
-                          mask="valid" if model_cfg.greedy_valid_only else "none",
-                          shield="pibt" if pre.dagger_shield else "none", seed=int(seed))
+                          mask=mask, shield=shield, seed=int(seed),
+                          guidance=float(pre.dagger_guidance))
     return acting_policy(modules, execution, fov)
 
 
@@ -139,6 +143,7 @@ def collect_corrections(
     counts: dict[str, int] | None = None,
     trace: dict[str, Any] | None = None,
     shield: bool = False,
+    swap: bool = False,
 ) -> TensorDictBase:
     """One DAgger round (Ross et al. 2011): the greedy policy plays ``num_episodes`` fresh
     random instances (at most ``env_cfg.max_steps`` steps); at every step the expert plans from
@@ -160,14 +165,15 @@ def collect_corrections(
     (:func:`cramp.training.pretrain_resume.replay_round`). ``greedy_policy`` may be
     any acting module (:func:`dagger_actor`); with ``shield`` it must rank all five actions
     (``("agents","action_order")``) and the CS-PIBT shield makes its joint action
-    collision-free before the env steps, as a shielded policy is executed.
+    collision-free before the env steps, as a shielded policy is executed (with PIBT's swap
+    technique when ``swap``).
     """
     rng = np.random.default_rng(seed)
     instances = [random_instance(env_cfg.size, env_cfg.density, env_cfg.num_agents, rng)
                  for _ in range(num_episodes)]
     env = make_training_env(env_cfg, model_cfg, num_episodes, seed=0, instances=instances)
     td = env.reset()
-    guard = shield_for(env) if shield else None
+    guard = shield_for(env, swap=swap) if shield else None
     live = np.ones(num_episodes, dtype=bool)
     steps, labels, valid, executed = [], [], [], []
     visited, alive = [], []
@@ -303,6 +309,7 @@ def play_round(cfg: Any, modules: Any, components: Sequence[PretrainComponent], 
             seed + 1 + rounds, comp.planner, pre.dagger_time_limit, cfg.expert.inflation,
             should_stop=out_of_time, fallback=fallback_labeller(pre, comp.planner),
             counts=counts, trace=trace, shield=bool(pre.dagger_shield),
+            swap=bool(pre.dagger_swap),
         )
     if should_stop():
         return None
