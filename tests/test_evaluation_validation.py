@@ -151,3 +151,11 @@ def test_shields_multiply_the_shielded_rows_only(monkeypatch):
                    "--shield", "pibt", "--shield", "pibt_swap"]) == 0
     assert [e.shield for _, e, _ in played] == ["none", "pibt", "pibt_swap"]
     assert V.main(["shipped", "--shield", "pibt_swap"]) == 2
+
+
+def test_other_argument_errors_do_not_hide_a_checkpoint_without_channels(
+        tiny_policy_checkpoint, capsys, monkeypatch):
+    monkeypatch.setattr(V, "validate_checkpoint", lambda *a, **k: pytest.fail("played"))
+    assert V.main([str(tiny_policy_checkpoint), "--guidance", "2", "--draw", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert "--draw" in err and "cost-to-go" in err

@@ -200,8 +200,9 @@ def test_dagger_execution_settings_are_validated():
     assert DAGGER_MASKS == MASKS
     problems = dataclasses.replace(
         build_config({}).pretrain, dagger_mask="edges", dagger_guidance=-1.0,
-        dagger_swap=True).problems()
+        dagger_swap=True, dagger_temperature=float("inf")).problems()
     text = "\n".join(problems)
     assert "dagger_mask" in text and "dagger_guidance" in text and "dagger_swap=true needs" in text
+    assert "dagger_temperature must be a finite number" in text
     with pytest.raises(ConfigError, match="dagger_guidance"):
         build_config({"pretrain": {"dagger_guidance": 2.0}})

@@ -37,7 +37,9 @@ def measure(checkpoint: str | None, size: int, density: float, agents: int, step
     td = env.reset()
     shield = shield_for(env)
     swapper = shield_for(env, swap=True) if swap else None
-    policy_s, shield_s, swap_s = [], [], []
+    policy_s: list[float] = []
+    shield_s: list[float] = []
+    swap_s: list[float] = []
     with torch.no_grad():
         for step in range(steps):
             began = time.perf_counter()
@@ -46,17 +48,20 @@ def measure(checkpoint: str | None, size: int, density: float, agents: int, step
             positions = td.get((GROUP, "position")).numpy()
             goals = td.get((GROUP, "goal")).numpy()
             order = td.get(ACTION_ORDER).numpy()
-            began = time.perf_counter()
-            if step == 0:
-                shield.reset(positions, goals)
-            actions = shield.step(positions, goals, order)
-            shield_s.append(time.perf_counter() - began)
-            if swapper is not None:
+            # With --swap the two shields take turns going first, so neither always finds
+            # the state in a warm cache.
+            timed = [(shield, shield_s), (swapper, swap_s)] if swapper is not None else [
+                (shield, shield_s)]
+            if step % 2:
+                timed.reverse()
+            for guard, times in timed:
                 began = time.perf_counter()
                 if step == 0:
-                    swapper.reset(positions, goals)
-                swapper.step(positions, goals, order)
-                swap_s.append(time.perf_counter() - began)
+                    guard.reset(positions, goals)
+                proposed = guard.step(positions, goals, order)
+                times.append(time.perf_counter() - began)
+                if guard is shield:
+                    actions = proposed
             td.set(ACTION, torch.as_tensor(actions))
             td, td_next = env.step_and_maybe_reset(td)
             td = td_next

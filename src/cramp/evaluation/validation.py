@@ -15,7 +15,9 @@ solved instances under the execution they will be shipped with::
 A margin of a few instances is within the noise of 16-instance cells. ``--draw k`` (k >= 1)
 plays a further, independent draw of the same cells (seed ``VALIDATION_SEED + k``; draw 0 is
 the standard set), and ``--per-cell`` sets how many instances each cell holds, so a margin
-seen on the standard set can be confirmed on instances that did not select it.
+seen on the standard set can be confirmed on instances that did not select it (with k >= 1:
+draw 0 with more instances per cell starts with the standard ones). ``--shield pibt_swap``
+runs the shielded rows (``--execution shield``) with PIBT's swap technique.
 
 prints one row per checkpoint and execution: success % per cell and the total. Exit status: 0
 done; 2 a user error (a checkpoint that cannot be loaded, a bad argument), every problem on
@@ -184,6 +186,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     problems = [problem for g in guidances for problem in Execution(guidance=g).problems()]
     problems += [problem for t in temperatures
                  for problem in Execution(temperature=t).problems()]
+    # The checkpoints are checked against the largest guidance only when every guidance is
+    # valid; the other arguments' problems do not hide a checkpoint's.
+    guidance_ok = not problems
     if args.shield and "shield" not in (args.execution or []):
         problems.append("--shield applies to --execution shield only: add --execution shield")
     if args.draw < 0:
@@ -191,7 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.per_cell < 1:
         problems.append(f"--per-cell must be >= 1, got {args.per_cell}")
     problems += argument_problems(args.checkpoints, args.threads,
-                                  0.0 if problems else max(guidances))
+                                  max(guidances) if guidance_ok else 0.0)
     if problems:
         for problem in problems:
             print(f"error: {problem}", file=sys.stderr)

@@ -25,9 +25,10 @@ MIXTURE_REQUIRED = ("size", "density", "num_agents")
 
 
 DAGGER_DECODES = ("greedy", "sample")
-# cramp.policy.MASKS, repeated so the config is checked before torch loads (held equal by a test).
-DAGGER_MASKS = ("valid", "walls", "none")
 """``pretrain.dagger_decode``: the decodings of :class:`cramp.policy.Execution`."""
+DAGGER_MASKS = ("valid", "walls", "none")
+"""``pretrain.dagger_mask``: ``cramp.policy.MASKS``, repeated so the config is checked before
+torch loads (held equal by a test)."""
 
 
 @dataclass
@@ -193,8 +194,10 @@ class PretrainConfig:
         if self.dagger_decode not in DAGGER_DECODES:
             out.append(f"dagger_decode must be one of {list(DAGGER_DECODES)}, "
                        f"got {self.dagger_decode!r}")
-        if not is_number(self.dagger_temperature) or self.dagger_temperature <= 0:
-            out.append(f"dagger_temperature must be > 0, got {self.dagger_temperature!r}")
+        if (not is_number(self.dagger_temperature) or not self.dagger_temperature > 0
+                or self.dagger_temperature == float("inf")):
+            out.append(f"dagger_temperature must be a finite number > 0, "
+                       f"got {self.dagger_temperature!r}")
         if not isinstance(self.dagger_shield, bool):
             out.append(f"dagger_shield must be true or false, got {self.dagger_shield!r}")
         if self.dagger_mask is not None and self.dagger_mask not in DAGGER_MASKS:

@@ -113,9 +113,10 @@ def dagger_actor(modules: Any, pre: Any, model_cfg: ModelConfig, fov: int,
                  seed: int) -> Callable[[TensorDictBase], TensorDictBase]:
     """The policy that plays a DAgger round: the greedy module, or the network under the
     :class:`cramp.policy.Execution` of ``pre.dagger_decode`` / ``dagger_temperature`` /
-    ``dagger_shield`` (seeded per round) when the round must visit the states of the
-    execution that will be shipped. A shielded round needs the whole ranking, so it always
-    goes through :func:`cramp.policy.acting_policy`."""
+    ``dagger_shield`` / ``dagger_swap`` / ``dagger_mask`` / ``dagger_guidance`` (seeded per
+    round) when the round must visit the states of the execution that will be shipped. A
+    shielded round needs the whole ranking, so it always goes through
+    :func:`cramp.policy.acting_policy`."""
     default_mask = "valid" if model_cfg.greedy_valid_only else "none"
     mask = pre.dagger_mask or default_mask
     if (pre.dagger_decode == "greedy" and not pre.dagger_shield and mask == default_mask
