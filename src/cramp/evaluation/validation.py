@@ -42,7 +42,7 @@ from cramp.evaluation.metrics import aggregate
 from cramp.evaluation.policies import run_policy_on_set
 from cramp.evaluation.protocol import InstanceSet
 from cramp.instances import random_instance
-from cramp.policy import MASKS, CheckpointError, Execution
+from cramp.policy import MASKS, SHIELDS, CheckpointError, Execution
 
 __all__ = ["VALIDATION_SEED", "ValidationRow", "draw_seed", "main", "validation_sets",
            "validate_checkpoint"]
@@ -175,7 +175,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--temperature", type=float, action="append",
                         help="sampling temperature(s) of the sampled executions (repeatable; "
                              "default 1)")
-    parser.add_argument("--shield", action="append", choices=("pibt", "pibt_swap"),
+    parser.add_argument("--shield", action="append",
+                        choices=[name for name in SHIELDS if name != "none"],
                         help="shield(s) of --execution shield (repeatable; default: pibt)")
     parser.add_argument("--guidance", type=float, action="append",
                         help="cost-to-go guidance of the ranking (Execution.guidance; "

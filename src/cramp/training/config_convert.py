@@ -4,8 +4,8 @@ Hydra composes plain YAML; :func:`to_dataclass` turns a mapping into a (nested) 
 its type hints, appending each wrong type or unknown key to a list of problems instead of
 raising at the first one, so :func:`cramp.training.config.build_config` can report them all
 at once. :func:`to_plain_dict` and :func:`flatten` go the other way (the YAML a checkpoint
-stores, tensorboard's hparams). :func:`is_int` and :func:`is_number` are the value tests the
-groups' range checks share.
+stores, tensorboard's hparams). :func:`is_int`, :func:`is_number` and :func:`is_finite` are
+the value tests the groups' range checks share.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ import typing
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["convert", "flatten", "is_int", "is_number", "join", "to_dataclass", "to_plain_dict"]
+__all__ = ["convert", "flatten", "is_finite", "is_int", "is_number", "join", "to_dataclass",
+           "to_plain_dict"]
 
 
 def is_int(value: Any) -> bool:
@@ -27,6 +28,11 @@ def is_int(value: Any) -> bool:
 def is_number(value: Any) -> bool:
     """An int or float that is not a bool and not NaN."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
+
+
+def is_finite(value: Any) -> bool:
+    """A number (`is_number`) that is not infinite."""
+    return is_number(value) and abs(value) != float("inf")
 
 
 def convert(value: Any, hint: Any, path: str, errors: list[str]) -> Any:

@@ -14,7 +14,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from cramp.training.config_convert import is_int, is_number
+from cramp.training.config_convert import is_finite, is_int, is_number
 from cramp.training.config_groups import EXPERT_PLANNERS, TrainEnvConfig
 
 __all__ = ["DAGGER_DECODES", "DAGGER_MASKS", "MIXTURE_REQUIRED", "MixtureComponent",
@@ -194,8 +194,7 @@ class PretrainConfig:
         if self.dagger_decode not in DAGGER_DECODES:
             out.append(f"dagger_decode must be one of {list(DAGGER_DECODES)}, "
                        f"got {self.dagger_decode!r}")
-        if (not is_number(self.dagger_temperature) or not self.dagger_temperature > 0
-                or self.dagger_temperature == float("inf")):
+        if not is_finite(self.dagger_temperature) or self.dagger_temperature <= 0:
             out.append(f"dagger_temperature must be a finite number > 0, "
                        f"got {self.dagger_temperature!r}")
         if not isinstance(self.dagger_shield, bool):
@@ -203,8 +202,7 @@ class PretrainConfig:
         if self.dagger_mask is not None and self.dagger_mask not in DAGGER_MASKS:
             out.append(f"dagger_mask must be null or one of {list(DAGGER_MASKS)}, "
                        f"got {self.dagger_mask!r}")
-        if not is_number(self.dagger_guidance) or not self.dagger_guidance >= 0 or \
-                self.dagger_guidance == float("inf"):
+        if not is_finite(self.dagger_guidance) or self.dagger_guidance < 0:
             out.append(f"dagger_guidance must be a finite number >= 0, "
                        f"got {self.dagger_guidance!r}")
         if not isinstance(self.dagger_swap, bool):
