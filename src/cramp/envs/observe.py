@@ -344,9 +344,8 @@ def _observe_kernel(
         ring_in_crowd[p] = (abs(window_row - half) <= crowd_half) & (
             abs(window_col - half) <= crowd_half
         )
-    # Agents found in the window (self included) in ring order, their ring positions, and the
+    # Ring positions of the agents found in the window (self included), and the
     # neighbours' sort keys (d2 << 32) | j, kept sorted: by distance, then the lower index.
-    found = np.empty(plane, dtype=np.int64)
     found_at = np.empty(plane, dtype=np.int64)
     keys = np.empty(plane, dtype=np.int64)
     for b in range(num_envs):
@@ -374,18 +373,18 @@ def _observe_kernel(
                         obs_flat[_u(walls_out + wr * fov + wc)] = wall_flat[_u(src + wc)]
             here = env_base + (row + margin) * padded_width + col + margin
             # Branch-free compaction of the occupied window cells (the write always happens,
-            # the count only grows for a hit): hits are unpredictable.
+            # the count only grows for a hit): hits are unpredictable. One store per cell, the
+            # ring position only: the scan is bound by stores, and reading the agent index
+            # again for the hits (about 15 of 100 cells) is cheaper than storing it for all.
             count = 0
             for p in range(plane):
-                j = occ_flat[_u(here + ring_offset[p])]
-                found[_u(count)] = j
                 found_at[_u(count)] = p
-                count += j >= 0
+                count += occ_flat[_u(here + ring_offset[p])] >= 0
             crowd = 0
             num_keys = 0
             for k in range(count):
-                j = found[_u(k)]
                 ring = _u(found_at[_u(k)])
+                j = occ_flat[_u(here + ring_offset[ring])]
                 crowd += ring_in_crowd[ring]
                 obs_flat[_u(obs_base + CHANNEL_AGENTS * plane + ring_cell[ring])] = 1
                 if j == i:

@@ -96,132 +96,137 @@ def collision_system_code(name: str | int) -> int:
         ) from None
 
 
-@numba.njit(cache=True)
-def _target_outcome(row, col, action, obstacles_b, height, width, delta_row, delta_col):
-    """Target (row, col) of one action and the static reason it fails, or OUTCOME_MOVED."""
-    if action == 0:
-        return row, col, OUTCOME_STAY
-    target_row = row + delta_row[action]
-    target_col = col + delta_col[action]
-    if target_row < 0 or target_row >= height or target_col < 0 or target_col >= width:
-        return row, col, OUTCOME_COLLISION_BOUNDS
-    if obstacles_b[target_row, target_col]:
-        return row, col, OUTCOME_COLLISION_OBSTACLE
-    return target_row, target_col, OUTCOME_MOVED
+@numba.njit(cache=True, inline="always")
+def _u(index: int) -> np.uint64:
+    """An index as unsigned: numba then skips its negative-index wrap-around (only for indices
+    that are non-negative by construction)."""
+    return np.uint64(index)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, boundscheck=False)
 def _resolve_kernel(
     positions, actions, obstacles, heights, widths, system, delta_row, delta_col,
     new_positions, outcome, error,
 ):
+    # Flat views and unsigned indices throughout: with 3-d indexing and a helper call per agent
+    # this kernel took 6x longer (docs/performance.md, "The collision kernel").
     num_envs, num_agents = actions.shape
     grid_width = obstacles.shape[2]
+    grid_cells = obstacles.shape[1] * grid_width
     # Flat-cell scratch maps shared by all envs: every env clears the cells it touched before the
     # next one starts, so each map is allocated and filled once per call, not once per env.
-    occupant = np.full(obstacles.shape[1] * grid_width, -1, np.int64)
-    claimant = np.full(obstacles.shape[1] * grid_width, -1, np.int64)
+    occupant = np.full(grid_cells, -1, np.int64)
+    claimant = np.full(grid_cells, -1, np.int64)
     source = np.empty(num_agents, np.int64)
-    target = np.empty(num_agents, np.int64)
+    target = np.empty(num_agents, np.int64)  # the cell of a static outcome MOVED, else source
     moving = np.zeros(num_agents, np.bool_)
     stack = np.empty(num_agents, np.int64)
+    position_flat = positions.reshape(-1)
+    action_flat = actions.reshape(-1)
+    obstacle_flat = obstacles.reshape(-1)
+    new_flat = new_positions.reshape(-1)
+    outcome_flat = outcome.reshape(-1)
 
     for b in range(num_envs):
         height = heights[b]
         width = widths[b]
-        obstacles_b = obstacles[b]
+        env_cells = b * grid_cells
+        first = b * num_agents
+        # Check the joint position and find every agent's static outcome: a move off the map
+        # or into an obstacle fails whatever the others do (checked in that order).
         for i in range(num_agents):
-            row = positions[b, i, 0]
-            col = positions[b, i, 1]
-            action = actions[b, i]
+            row = position_flat[_u(2 * (first + i))]
+            col = position_flat[_u(2 * (first + i) + 1)]
+            action = action_flat[_u(first + i)]
             if action < 0 or action > 4:
                 error[0], error[1], error[2] = _ERR_ACTION, b, i
                 return
             if row < 0 or row >= height or col < 0 or col >= width:
                 error[0], error[1], error[2] = ERR_OFF_MAP, b, i
                 return
-            if obstacles_b[row, col]:
+            cell = row * grid_width + col
+            if obstacle_flat[_u(env_cells + cell)]:
                 error[0], error[1], error[2] = ERR_ON_OBSTACLE, b, i
                 return
-            cell = row * grid_width + col
-            if occupant[cell] >= 0:
-                error[0], error[1], error[2], error[3] = ERR_SHARED_CELL, b, i, occupant[cell]
+            if occupant[_u(cell)] >= 0:
+                error[0], error[1], error[2], error[3] = ERR_SHARED_CELL, b, i, occupant[_u(cell)]
                 return
-            occupant[cell] = i
-            source[i] = cell
+            occupant[_u(cell)] = i
+            source[_u(i)] = cell
+            result = OUTCOME_STAY
+            goes_to = cell
+            if action != 0:
+                target_row = row + delta_row[action]
+                target_col = col + delta_col[action]
+                if target_row < 0 or target_row >= height or target_col < 0 or target_col >= width:
+                    result = OUTCOME_COLLISION_BOUNDS
+                elif obstacle_flat[_u(env_cells + target_row * grid_width + target_col)]:
+                    result = OUTCOME_COLLISION_OBSTACLE
+                else:
+                    result = OUTCOME_MOVED
+                    goes_to = target_row * grid_width + target_col
+            target[_u(i)] = goes_to
+            outcome_flat[_u(first + i)] = result
+            moving[_u(i)] = result == OUTCOME_MOVED
 
         if system == PRIORITY:
+            # One at a time in index order, into cells free at that moment.
             for i in range(num_agents):
-                row = positions[b, i, 0]
-                col = positions[b, i, 1]
-                target_row, target_col, result = _target_outcome(
-                    row, col, actions[b, i], obstacles_b, height, width, delta_row, delta_col
-                )
-                if result == OUTCOME_MOVED:
-                    cell = target_row * grid_width + target_col
-                    if occupant[cell] >= 0:
-                        result = OUTCOME_COLLISION_AGENT
-                        target_row, target_col = row, col
+                if moving[_u(i)]:
+                    cell = target[_u(i)]
+                    if occupant[_u(cell)] >= 0:
+                        outcome_flat[_u(first + i)] = OUTCOME_COLLISION_AGENT
+                        target[_u(i)] = source[_u(i)]
                     else:
-                        occupant[source[i]] = -1
-                        occupant[cell] = i
-                        source[i] = cell
-                new_positions[b, i, 0] = target_row
-                new_positions[b, i, 1] = target_col
-                outcome[b, i] = result
+                        occupant[_u(source[_u(i)])] = -1
+                        occupant[_u(cell)] = i
             for i in range(num_agents):
-                occupant[source[i]] = -1
+                cell = target[_u(i)]  # where agent i ended up
+                row = cell // grid_width
+                new_flat[_u(2 * (first + i))] = row
+                new_flat[_u(2 * (first + i) + 1)] = cell - row * grid_width
+                occupant[_u(cell)] = -1
             continue
 
-        # SOFT, rule (1): static failures become stays.
+        # SOFT, rule (1) is the static outcome above. Rule (2): swaps. An agent's target has one
+        # occupant, so each pair is met once, from its lower index; the partner is still moving
+        # then because it belongs to no other pair.
         for i in range(num_agents):
-            target_row, target_col, result = _target_outcome(
-                positions[b, i, 0], positions[b, i, 1], actions[b, i], obstacles_b,
-                height, width, delta_row, delta_col,
-            )
-            outcome[b, i] = result
-            moving[i] = result == OUTCOME_MOVED
-            target[i] = target_row * grid_width + target_col
-        # Rule (2): swaps. An agent's target has one occupant, so each pair is met once, from its
-        # lower index; the partner is still moving then because it belongs to no other pair.
-        for i in range(num_agents):
-            if moving[i]:
-                j = occupant[target[i]]
-                if j > i and moving[j] and target[j] == source[i]:
-                    moving[i] = False
-                    moving[j] = False
-                    outcome[b, i] = OUTCOME_COLLISION_AGENT
-                    outcome[b, j] = OUTCOME_COLLISION_AGENT
+            if moving[_u(i)]:
+                j = occupant[_u(target[_u(i)])]
+                if j > i and moving[_u(j)] and target[_u(j)] == source[_u(i)]:
+                    moving[_u(i)] = False
+                    moving[_u(j)] = False
+                    outcome_flat[_u(first + i)] = OUTCOME_COLLISION_AGENT
+                    outcome_flat[_u(first + j)] = OUTCOME_COLLISION_AGENT
         # Rule (3): increasing index order makes the first claimant of a cell its lowest.
         for i in range(num_agents):
-            if moving[i] and claimant[target[i]] < 0:
-                claimant[target[i]] = i
+            if moving[_u(i)] and claimant[_u(target[_u(i)])] < 0:
+                claimant[_u(target[_u(i)])] = i
         stack_size = 0
         for i in range(num_agents):
-            if moving[i] and claimant[target[i]] != i:
-                moving[i] = False
-                outcome[b, i] = OUTCOME_COLLISION_AGENT
-            if not moving[i]:
-                stack[stack_size] = i
+            if moving[_u(i)] and claimant[_u(target[_u(i)])] != i:
+                moving[_u(i)] = False
+                outcome_flat[_u(first + i)] = OUTCOME_COLLISION_AGENT
+            if not moving[_u(i)]:
+                stack[_u(stack_size)] = i
                 stack_size += 1
         # Every stayer keeps its own cell, pushing out the one claimant still moving into it.
         while stack_size > 0:
             stack_size -= 1
-            loser = claimant[source[stack[stack_size]]]
-            if loser >= 0 and moving[loser]:
-                moving[loser] = False
-                outcome[b, loser] = OUTCOME_COLLISION_AGENT
-                stack[stack_size] = loser
+            loser = claimant[_u(source[_u(stack[_u(stack_size)])])]
+            if loser >= 0 and moving[_u(loser)]:
+                moving[_u(loser)] = False
+                outcome_flat[_u(first + loser)] = OUTCOME_COLLISION_AGENT
+                stack[_u(stack_size)] = loser
                 stack_size += 1
         for i in range(num_agents):
-            if moving[i]:
-                new_positions[b, i, 0] = target[i] // grid_width
-                new_positions[b, i, 1] = target[i] % grid_width
-            else:
-                new_positions[b, i, 0] = positions[b, i, 0]
-                new_positions[b, i, 1] = positions[b, i, 1]
-            claimant[target[i]] = -1
-            occupant[source[i]] = -1
+            cell = target[_u(i)] if moving[_u(i)] else source[_u(i)]
+            row = cell // grid_width
+            new_flat[_u(2 * (first + i))] = row
+            new_flat[_u(2 * (first + i) + 1)] = cell - row * grid_width
+            claimant[_u(target[_u(i)])] = -1
+            occupant[_u(source[_u(i)])] = -1
 
 
 def _raise_kernel_error(error: np.ndarray, positions: np.ndarray, actions: np.ndarray) -> None:
