@@ -49,6 +49,8 @@ def crowded_batch(rng: np.random.Generator, num_envs: int, num_agents: int, max_
         (10, 3, 5, 60, 250),  # the bounded neighbour list overflows on almost every agent
         (7, 2, 3, 64, 200),
         (11, 30, 5, 50, 200),  # more neighbour slots than agents in most windows
+        (8, 4, 5, 40, 120),  # obstacle rows copied as exactly one 8-byte word
+        (17, 6, 5, 40, 120),  # two words per row and an overlapping third
         (1, 1, 1, 12, 50),
         (63, 4, 5, 30, 40),
         (64, 4, 5, 30, 40),

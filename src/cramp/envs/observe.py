@@ -37,6 +37,9 @@ import functools
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 from cramp.contracts import ACTION_DELTAS
 from cramp.distances import _bfs_into
@@ -261,6 +264,24 @@ def _u(index: int) -> np.uint64:
     return np.uint64(index)
 
 
+@intrinsic
+def _copy_word(typingctx, dst, dst_index, src, src_index):
+    """Copy 8 bytes from ``src[src_index:]`` to ``dst[dst_index:]`` (1-d uint8 arrays) as one
+    unaligned 64-bit load and store; the caller keeps both ranges inside their arrays."""
+    sig = types.void(dst, dst_index, src, src_index)
+
+    def codegen(context, builder, signature, args):
+        dst_value, dst_at, src_value, src_at = args
+        dst_array = context.make_array(signature.args[0])(context, builder, dst_value)
+        src_array = context.make_array(signature.args[2])(context, builder, src_value)
+        word = ir.IntType(64).as_pointer()
+        value = builder.load(builder.bitcast(builder.gep(src_array.data, [src_at]), word), align=1)
+        builder.store(value, builder.bitcast(builder.gep(dst_array.data, [dst_at]), word), align=1)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @numba.njit(cache=True, boundscheck=False)
 def _observe_kernel(
     walls: np.ndarray,
@@ -366,6 +387,15 @@ def _observe_kernel(
                 walls_word = walls_out // 4
                 for k in range(plane_words):
                     obs_words[_u(walls_word + k)] = window_words[_u(source + k)]
+            elif fov >= 8:
+                # Rows as 8-byte words, the last one overlapping the one before it.
+                for wr in range(fov):
+                    src = env_base + (top + wr + margin) * padded_width + left + margin
+                    dst = walls_out + wr * fov
+                    for wc in range(0, fov - 8, 8):
+                        # (mypy reads an intrinsic's signature with its typing context first.)
+                        _copy_word(obs_flat, _u(dst + wc), wall_flat, _u(src + wc))  # type: ignore[call-arg]
+                    _copy_word(obs_flat, _u(dst + fov - 8), wall_flat, _u(src + fov - 8))  # type: ignore[call-arg]
             else:
                 for wr in range(fov):
                     src = env_base + (top + wr + margin) * padded_width + left + margin
@@ -380,15 +410,15 @@ def _observe_kernel(
             for p in range(plane):
                 found_at[_u(count)] = p
                 count += occ_flat[_u(here + ring_offset[p])] >= 0
-            crowd = 0
+            # The agent itself comes first: its cell is the window's only one at distance 0.
+            obs_flat[_u(obs_base + CHANNEL_AGENTS * plane + ring_cell[0])] = 1
+            crowd = ring_in_crowd[0]
             num_keys = 0
-            for k in range(count):
+            for k in range(1, count):
                 ring = _u(found_at[_u(k)])
                 j = occ_flat[_u(here + ring_offset[ring])]
                 crowd += ring_in_crowd[ring]
                 obs_flat[_u(obs_base + CHANNEL_AGENTS * plane + ring_cell[ring])] = 1
-                if j == i:
-                    continue
                 goal_at = 2 * (b * num_agents + j)
                 goal_wr = min(max(goal_flat[_u(goal_at)] - top, 0), fov - 1)
                 goal_wc = min(max(goal_flat[_u(goal_at + 1)] - left, 0), fov - 1)
