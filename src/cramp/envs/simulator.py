@@ -64,7 +64,7 @@ def _move_occupancy(occupancy: np.ndarray, margin: int, old: np.ndarray, new: np
             cells[_u(base + new_flat[_u(at)] * padded_width + new_flat[_u(at + 1)])] = i
 
 
-@numba.njit(cache=True, boundscheck=False)
+@numba.njit(cache=True)
 def _account_step(
     actions: np.ndarray,
     outcome: np.ndarray,
@@ -90,92 +90,46 @@ def _account_step(
     ``weights``: move, collision, stay off goal, stay on goal, team, crowd magnitude, blocking
     magnitude; ``terms[k]``: reward term k in `REWARD_TERMS` order (zero where the term is
     disabled). The crowd term is `crowd.crowd_reward` written out per agent; the blocking term
-    is ``-weights[6]`` where ``blocking`` (the post-step labels ``[B, A]``) is 1. The enabled
-    terms are summed in that order in float64, then stored as float32.
+    is ``-weights[6]`` where ``blocking`` (the post-step labels ``[B, A]``) is 1.
     """
-    num_envs, num_agents = actions.shape
-    agents_total = num_envs * num_agents
-    # Flat views (one offset per access; the [B, A] arrays share the index b * A + i).
-    action_flat = actions.reshape(-1)
-    outcome_flat = outcome.reshape(-1)
-    position_flat = positions.reshape(-1)
-    goal_flat = goals.reshape(-1)
-    before_flat = density_before.reshape(-1)
-    after_flat = density_after.reshape(-1)
-    blocking_flat = blocking.reshape(-1)
-    terms_flat = terms.reshape(-1)
-    total_flat = total.reshape(-1)
-    collision_flat = collisions.reshape(-1)
-    moved_flat = moved.reshape(-1)
-    on_goal_flat = on_goal.reshape(-1)
-    move_on, collision_on, stay_on = enabled[0], enabled[1], enabled[2]
-    team_on, crowd_on, hinder_on = enabled[3], enabled[4], enabled[5]
-    for b in range(num_envs):
-        first = b * num_agents
+    for b in range(actions.shape[0]):
         all_on_goal = True
-        for i in range(num_agents):
-            at = 2 * (first + i)
-            here = (position_flat[_u(at)] == goal_flat[_u(at)]) & (
-                position_flat[_u(at + 1)] == goal_flat[_u(at + 1)])
-            on_goal_flat[_u(first + i)] = here
+        for i in range(actions.shape[1]):
+            here = positions[b, i, 0] == goals[b, i, 0] and positions[b, i, 1] == goals[b, i, 1]
+            on_goal[b, i] = here
             all_on_goal = all_on_goal and here
         terminated[b] = all_on_goal
-        team = weights[4] if all_on_goal else 0.0
-        env_zeta = zeta[b]
-        moves = 0
-        agent_hits = obstacle_hits = bounds_hits = 0  # the three collision counters, in order
-        for i in range(num_agents):
-            agent = first + i
-            code = outcome_flat[_u(agent)]
-            action = action_flat[_u(agent)]
-            moves += action != 0
-            is_collision = code >= _FIRST_COLLISION
-            if is_collision:
-                kind = code - _FIRST_COLLISION
-                collision_flat[_u(3 * agent + kind)] = 1
-                agent_hits += kind == 0
-                obstacle_hits += kind == 1
-                bounds_hits += kind == 2
+        for i in range(actions.shape[1]):
+            code = outcome[b, i]
+            if actions[b, i] != 0:
+                episode_moves[b] += 1
+            if code >= _FIRST_COLLISION:
+                collisions[b, i, code - _FIRST_COLLISION] = 1
+                episode_collisions[b, code - _FIRST_COLLISION] += 1
             is_moved = code == _MOVED
-            moved_flat[_u(agent)] = is_moved
+            moved[b, i] = is_moved
             move = weights[0] if is_moved else 0.0
-            collision = weights[1] if is_collision else 0.0
+            collision = weights[1] if code >= _FIRST_COLLISION else 0.0
             stay = 0.0
-            if action == 0:
-                stay = weights[3] if on_goal_flat[_u(agent)] else weights[2]
+            if actions[b, i] == 0:
+                stay = weights[3] if on_goal[b, i] else weights[2]
+            team = weights[4] if all_on_goal else 0.0
             crowd = 0.0
             if is_moved:
-                before = before_flat[_u(agent)]
-                after = after_flat[_u(agent)]
-                if before < env_zeta <= after:
+                before = density_before[b, i]
+                after = density_after[b, i]
+                if before < zeta[b] <= after:
                     crowd = -weights[5]
-                elif before >= env_zeta > after:
+                elif before >= zeta[b] > after:
                     crowd = weights[5]
-            hinder = -weights[6] if blocking_flat[_u(agent)] > 0 else 0.0
+            hinder = -weights[6] if blocking[b, i] > 0 else 0.0
+            values = (move, collision, stay, team, crowd, hinder)
             acc = 0.0
-            if move_on:
-                terms_flat[_u(agent)] = move
-                acc += move
-            if collision_on:
-                terms_flat[_u(agents_total + agent)] = collision
-                acc += collision
-            if stay_on:
-                terms_flat[_u(2 * agents_total + agent)] = stay
-                acc += stay
-            if team_on:
-                terms_flat[_u(3 * agents_total + agent)] = team
-                acc += team
-            if crowd_on:
-                terms_flat[_u(4 * agents_total + agent)] = crowd
-                acc += crowd
-            if hinder_on:
-                terms_flat[_u(5 * agents_total + agent)] = hinder
-                acc += hinder
-            total_flat[_u(agent)] = acc
-        episode_moves[b] += moves
-        episode_collisions[b, 0] += agent_hits
-        episode_collisions[b, 1] += obstacle_hits
-        episode_collisions[b, 2] += bounds_hits
+            for k in range(6):
+                if enabled[k]:
+                    terms[k, b, i] = values[k]
+                    acc += values[k]
+            total[b, i] = acc
 
 
 class GridWorld:
