@@ -83,6 +83,22 @@ def test_observe_agents_without_the_table_equals_the_rules(
                 np.testing.assert_array_equal(got[key][b, i], value, err_msg=f"{key} {b} {i}")
 
 
+
+@pytest.mark.parametrize("dtype", [np.bool_, np.int32, np.int64, np.float64])
+@pytest.mark.parametrize("fov", [7, 8, 10, 17])
+def test_walls_of_any_dtype_give_the_uint8_observation(dtype, fov):
+    """The obstacle rows are copied as bytes (8-byte words from fov 8 on): walls of another
+    dtype must be read as their 0/1 values, not as raw bytes."""
+    rng = np.random.default_rng(fov)
+    obstacles, heights, widths, positions, goals = crowded_batch(rng, 2, 12, 20)
+    walls, occupancy = pad_world(obstacles, heights, widths, positions, fov)
+    prev_action = rng.integers(0, 5, size=positions.shape[:2])
+    want = observe_agents(walls, occupancy, fov, positions, goals, prev_action, fov, 4)
+    got = observe_agents(walls.astype(dtype), occupancy, fov, positions, goals, prev_action,
+                         fov, 4)
+    for key, value in want.items():
+        np.testing.assert_array_equal(got[key], value, err_msg=key)
+
 def test_step_outputs_never_alias_earlier_steps():
     """TorchRL keeps every step's output (rollouts stack them): in the plain ``step_mdp``
     loop, no step may overwrite or share the memory of what an earlier step returned."""

@@ -56,6 +56,7 @@ import numba
 import numpy as np
 
 from cramp.contracts import MOVE_DELTA_TUPLES
+from cramp.envs.indexing import unsigned as _u
 
 __all__ = ["FLOOD_CELLS", "VIEW_SLOTS", "BlockingCache", "blocking_labels",
            "blocking_labels_reference"]
@@ -201,11 +202,6 @@ class BlockingCache:
             self.view_len[changed.any(axis=1)] = -1
             self.goals[...] = goals
 
-
-@numba.njit(cache=True, inline="always")
-def _u(index: int) -> np.uint64:
-    """A (non-negative) index as unsigned, so numba skips its negative-index wrap-around."""
-    return np.uint64(index)
 
 
 @numba.njit(cache=True, boundscheck=False)

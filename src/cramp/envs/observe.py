@@ -44,6 +44,7 @@ from numba.extending import intrinsic
 from cramp.contracts import ACTION_DELTAS
 from cramp.distances import _bfs_into
 from cramp.envs.config import HEURISTIC_CHANNELS, OBSERVATION_CHANNELS
+from cramp.envs.indexing import unsigned as _u
 
 __all__ = [
     "CHANNEL_AGENTS",
@@ -256,18 +257,16 @@ def _ring_order_cached(fov: int) -> tuple[np.ndarray, np.ndarray]:
     return cells, distances
 
 
-@numba.njit(cache=True, inline="always")
-def _u(index: int) -> np.uint64:
-    """An index as unsigned: numba then skips its negative-index wrap-around, two instructions
-    on every array access, which made up a fifth of `_observe_kernel`. Only for indices that
-    are non-negative by construction."""
-    return np.uint64(index)
-
 
 @intrinsic
 def _copy_word(typingctx, dst, dst_index, src, src_index):
     """Copy 8 bytes from ``src[src_index:]`` to ``dst[dst_index:]`` (1-d uint8 arrays) as one
     unaligned 64-bit load and store; the caller keeps both ranges inside their arrays."""
+    for array in (dst, src):
+        if not (isinstance(array, types.Array) and array.ndim == 1 and array.layout == "C"
+                and array.dtype == types.uint8):
+            raise numba.core.errors.TypingError(
+                f"_copy_word copies bytes between 1-d C-contiguous uint8 arrays, got {array}")
     sig = types.void(dst, dst_index, src, src_index)
 
     def codegen(context, builder, signature, args):
@@ -519,7 +518,9 @@ def observe_agents(
 ) -> dict[str, np.ndarray]:
     """Observations, goal vectors, validity masks and neighbour graph of every agent.
 
-    Inputs (B envs, A agents): ``walls`` / ``occupancy`` from `pad_world` with ``margin >= fov``,
+    Inputs (B envs, A agents): ``walls`` / ``occupancy`` from `pad_world` with ``margin >= fov``
+    for the same ``positions`` (distinct cells; the kernel relies on ``occupancy`` holding ``i``
+    at agent i's cell: it takes the first agent its scan finds to be the agent itself),
     ``positions`` / ``goals int64[B, A, 2]`` in map coordinates, ``prev_action int64[B, A]``
     (0 after a reset), optionally the `wall_windows` table of the same walls (same result), and
     optionally ``crowd_free`` (`crowd.window_free_cells` for ``crowd_window``, which must fit in
@@ -575,7 +576,7 @@ def observe_agents(
         "neighbor_mask": np.empty((num_envs, num_agents, n), dtype=np.bool_),
     }
     _observe_kernel(
-        np.ascontiguousarray(walls), np.ascontiguousarray(occupancy), int(margin),
+        np.ascontiguousarray(walls, dtype=np.uint8), np.ascontiguousarray(occupancy), int(margin),
         words, np.ascontiguousarray(crowd_free), int(crowd_window),
         np.ascontiguousarray(positions, dtype=np.int64),
         np.ascontiguousarray(goals, dtype=np.int64),

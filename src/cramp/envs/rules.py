@@ -42,6 +42,7 @@ import numba
 import numpy as np
 
 from cramp.contracts import ACTION_DELTAS, COLLISION_SYSTEMS, PRIORITY, SOFT
+from cramp.envs.indexing import unsigned as _u
 
 __all__ = [
     "ACTION_DELTAS",
@@ -95,12 +96,6 @@ def collision_system_code(name: str | int) -> int:
             f"collision_system must be one of {sorted(COLLISION_SYSTEMS)}, got {name!r}"
         ) from None
 
-
-@numba.njit(cache=True, inline="always")
-def _u(index: int) -> np.uint64:
-    """An index as unsigned: numba then skips its negative-index wrap-around (only for indices
-    that are non-negative by construction)."""
-    return np.uint64(index)
 
 
 @numba.njit(cache=True, boundscheck=False)

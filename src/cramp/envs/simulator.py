@@ -23,6 +23,7 @@ from cramp.envs import rules
 from cramp.envs.blocking import BlockingCache, blocking_labels
 from cramp.envs.config import REWARD_TERMS, EnvConfig
 from cramp.envs.crowd import crowd_density, crowd_zeta, window_free_cells
+from cramp.envs.indexing import unsigned as _u
 from cramp.envs.observe import crowd_window_fits, heuristic_table, observe_agents
 from cramp.envs.samplers import InstanceSampler, env_rng
 
@@ -37,12 +38,6 @@ assert (rules.OUTCOME_COLLISION_OBSTACLE, rules.OUTCOME_COLLISION_BOUNDS) == (
     _FIRST_COLLISION + 2,
 )
 
-
-@numba.njit(cache=True, inline="always")
-def _u(index: int) -> np.uint64:
-    """An index as unsigned, so numba skips its negative-index wrap-around (indices here are
-    non-negative by construction)."""
-    return np.uint64(index)
 
 
 @numba.njit(cache=True, boundscheck=False)
