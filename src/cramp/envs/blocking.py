@@ -203,7 +203,6 @@ class BlockingCache:
             self.goals[...] = goals
 
 
-
 @numba.njit(cache=True, boundscheck=False)
 def _fill_goal_distance(cell_state, steps, goal, h, inf, queue) -> None:
     """Static BFS distance to ``goal`` of every bordered cell (walls only; ``inf`` where the goal

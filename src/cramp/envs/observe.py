@@ -257,7 +257,6 @@ def _ring_order_cached(fov: int) -> tuple[np.ndarray, np.ndarray]:
     return cells, distances
 
 
-
 @intrinsic
 def _copy_word(typingctx, dst, dst_index, src, src_index):
     """Copy 8 bytes from ``src[src_index:]`` to ``dst[dst_index:]`` (1-d uint8 arrays) as one

@@ -97,7 +97,6 @@ def collision_system_code(name: str | int) -> int:
         ) from None
 
 
-
 @numba.njit(cache=True, boundscheck=False)
 def _resolve_kernel(
     positions, actions, obstacles, heights, widths, system, delta_row, delta_col,

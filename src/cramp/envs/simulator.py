@@ -39,7 +39,6 @@ assert (rules.OUTCOME_COLLISION_OBSTACLE, rules.OUTCOME_COLLISION_BOUNDS) == (
 )
 
 
-
 @numba.njit(cache=True, boundscheck=False)
 def _move_occupancy(occupancy: np.ndarray, margin: int, old: np.ndarray, new: np.ndarray) -> None:
     """Update the padded agent-index map from ``old`` to ``new`` positions (all distinct)."""
