@@ -103,7 +103,8 @@ def _resolve_kernel(
     new_positions, outcome, error,
 ):
     # Flat views and unsigned indices throughout: with 3-d indexing and a helper call per agent
-    # this kernel took 6x longer (docs/performance.md, "The collision kernel").
+    # this kernel took 6x longer (docs/performance.md, "The collision kernel and the observation
+    # scan").
     num_envs, num_agents = actions.shape
     grid_width = obstacles.shape[2]
     grid_cells = obstacles.shape[1] * grid_width
